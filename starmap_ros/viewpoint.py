@@ -1,0 +1,142 @@
+"""Viewpoint from decoded keypoints: the closed-form alignment of canonical points to view-frame points.
+
+Two solvers, both returning the rotation from the canonical frame to the view frame (x right, y up, z toward
+the camera):
+
+- ``"depth"`` (the paper's DepthMap row): the weighted similarity transform (Umeyama) from the canview points
+  q_i to the lifted points p_i = (u, v, d), weights = peak scores.
+- ``"pnp"`` (the paper's weak-perspective PnP row): depth is ignored; the 2-D points (u, v) are explained as a
+  scaled orthographic projection s * P @ R @ q + t, P = first two rows. The 2x3 semi-orthogonal block is the
+  weighted orthogonal Procrustes solution (SVD) and the third row is the cross product, so R is proper.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .decode import Keypoints, decode
+from .geometry import similarity_transform
+
+METHODS = ("depth", "pnp")
+
+
+@dataclass(frozen=True)
+class ViewpointSolution:
+    """A solved viewpoint: rotation (3, 3) canonical -> view frame, scale, translation (3,), crop-side units.
+
+    residual: weighted RMS alignment error in crop-side units; num_keypoints: points used.
+    """
+
+    rotation: np.ndarray
+    scale: float
+    translation: np.ndarray
+    residual: float
+    num_keypoints: int
+    method: str
+
+
+def _weighted_rms(residuals: np.ndarray, weights: np.ndarray) -> float:
+    w = weights / weights.sum()
+    return float(np.sqrt(w @ np.sum(residuals**2, axis=1)))
+
+
+def _solve_depth(canview: np.ndarray, points: np.ndarray, weights: np.ndarray) -> ViewpointSolution:
+    scale, rotation, translation = similarity_transform(canview, points, weights)
+    residuals = points - (scale * canview @ rotation.T + translation)
+    return ViewpointSolution(rotation, scale, translation, _weighted_rms(residuals, weights), len(weights),
+                             "depth")
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(N, 3) vectors -> (N, 3, 3) cross-product matrices."""
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
+                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+
+
+def _initial_pnp_block(q_c: np.ndarray, p_c: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """2x3 block with orthonormal rows: the affine fit's nearest, else the Procrustes solution."""
+    sw = np.sqrt(w)[:, None]
+    affine, _, rank, _ = np.linalg.lstsq(q_c * sw, p_c * sw, rcond=None)
+    m = affine if rank == 3 else (q_c * w[:, None]).T @ p_c
+    # Maximise trace(B M) over 2x3 B with orthonormal rows, M (3x2): B = V U^T from M = U S V^T.
+    u, _, vt = np.linalg.svd(m, full_matrices=False)
+    return (u @ vt).T
+
+
+def _solve_pnp(canview: np.ndarray, points_2d: np.ndarray, weights: np.ndarray,
+               iterations: int = 15) -> ViewpointSolution:
+    w = weights / weights.sum()
+    q_c = canview - w @ canview
+    p_c = points_2d - w @ points_2d
+    q_sing = np.linalg.svd(q_c * np.sqrt(w)[:, None], compute_uv=False)
+    if q_sing[1] <= 1e-9 * max(q_sing[0], 1e-300):
+        raise ValueError("pnp: canonical points are degenerate (coincident or collinear)")
+    block = _initial_pnp_block(q_c, p_c, w)
+    rotation = np.vstack([block, np.cross(block[0], block[1])])
+    proj = q_c @ block.T
+    scale = float(np.sum(w[:, None] * proj * p_c) / max(np.sum(w[:, None] * proj**2), 1e-300))
+    # Gauss-Newton on (rotation increment, scale) for the weighted reprojection error; centring removes t.
+    for _ in range(iterations):
+        rq = q_c @ rotation.T
+        residual = p_c - scale * rq[:, :2]
+        jac_rot = scale * _skew(rq)[:, :2, :]
+        jac = np.concatenate([jac_rot, rq[:, :2, None]], axis=2).reshape(-1, 4)
+        ww = np.repeat(w, 2)
+        step = np.linalg.lstsq(jac * np.sqrt(ww)[:, None], residual.reshape(-1) * np.sqrt(ww), rcond=None)[0]
+        rotation = _exp_so3(-step[:3]) @ rotation
+        scale += float(step[3])
+        if np.linalg.norm(step) < 1e-12:
+            break
+    u, _, vt = np.linalg.svd(rotation)
+    rotation = u @ vt
+    t2 = w @ points_2d - scale * (w @ canview) @ rotation[:2].T
+    residuals = points_2d - (scale * canview @ rotation[:2].T + t2)
+    translation = np.array([t2[0], t2[1], 0.0])
+    return ViewpointSolution(rotation, scale, translation, _weighted_rms(residuals, weights), len(weights), "pnp")
+
+
+def _exp_so3(omega: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (radians), Rodrigues' formula."""
+    angle = float(np.linalg.norm(omega))
+    if angle < 1e-15:
+        return np.eye(3)
+    k = _skew((omega / angle)[None])[0]
+    return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+
+
+def solve_viewpoint(keypoints: Keypoints, method: str = "depth", min_keypoints: int = 3
+                    ) -> ViewpointSolution | None:
+    """Solve the viewpoint from decoded keypoints, or None when it is not determined.
+
+    None when fewer than ``max(3, min_keypoints)`` keypoints with finite values and positive scores remain, or
+    when the canonical points are degenerate (coincident or collinear). Raises ValueError for an unknown
+    ``method`` (one of ``METHODS``).
+    """
+    if method not in METHODS:
+        raise ValueError(f"viewpoint method must be one of {METHODS}, got {method!r}")
+    usable = (np.isfinite(keypoints.scores) & (keypoints.scores > 0)
+              & np.all(np.isfinite(keypoints.canview), axis=1) & np.all(np.isfinite(keypoints.points), axis=1))
+    if int(usable.sum()) < max(3, int(min_keypoints)):
+        return None
+    canview = keypoints.canview[usable]
+    points = keypoints.points[usable]
+    weights = keypoints.scores[usable].astype(np.float64)
+    try:
+        if method == "depth":
+            return _solve_depth(canview, points, weights)
+        return _solve_pnp(canview, points[:, :2], weights)
+    except ValueError:
+        return None
+
+
+def estimate_rotation(output: np.ndarray, threshold: float = 0.05, method: str = "depth",
+                      min_keypoints: int = 3) -> np.ndarray | None:
+    """View-frame rotation (3, 3) from one crop's (5, H, W) output, or None (see ``solve_viewpoint``).
+
+    The output grid size is read from the array (64 x 64 in the paper; smaller presets work the same).
+    """
+    solution = solve_viewpoint(decode(output, threshold), method=method, min_keypoints=min_keypoints)
+    return None if solution is None else solution.rotation

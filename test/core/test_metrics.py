@@ -1,0 +1,54 @@
+"""Rotation metrics with the failure rule, and PCK with both identity protocols."""
+
+import numpy as np
+import pytest
+
+from starmap_ros.metrics import pck_learned, pck_oracle, pck_table, rotation_metrics
+
+
+def test_rotation_metrics_with_failures():
+    errors = np.radians([5.0, 10.0, 20.0, 40.0, np.nan])
+    m = rotation_metrics(errors)
+    assert m["n"] == 5 and m["n_failed"] == 1
+    assert m["med_err_deg"] == pytest.approx(20.0)  # failure counts as 180 degrees
+    assert m["acc_pi6"] == pytest.approx(3 / 5) and m["acc_pi18"] == pytest.approx(2 / 5)
+    assert m["med_err_deg_paper"] == pytest.approx(15.0)
+    assert m["acc_pi6_paper"] == pytest.approx(3 / 4)
+
+
+def test_bounds_are_inclusive():
+    m = rotation_metrics([np.pi / 6, np.pi / 18])
+    assert m["acc_pi6"] == 1.0 and m["acc_pi18"] == 0.5
+
+
+def test_empty_errors():
+    m = rotation_metrics([])
+    assert m["n"] == 0 and np.isnan(m["med_err_deg"])
+
+
+def test_pck_learned_uses_best_scoring_prediction_of_each_id():
+    gt = np.array([[10.0, 10.0], [50.0, 50.0], [90.0, 90.0]])
+    visible = [True, True, False]
+    pred = np.array([[11.0, 10.0], [80.0, 80.0], [50.0, 52.0], [10.0, 10.0]])
+    ids = [0, 1, 1, 2]
+    scores = [0.9, 0.9, 0.5, 0.9]
+    # id 1's best-scoring prediction is the wrong one at (80, 80); id 2 is not visible.
+    assert pck_learned(pred, ids, scores, gt, visible, box_size=(100, 100), alpha=0.1) == (1, 2)
+
+
+def test_pck_oracle_uses_nearest_prediction():
+    gt = np.array([[10.0, 10.0], [50.0, 50.0]])
+    pred = np.array([[80.0, 80.0], [50.0, 55.0]])
+    assert pck_oracle(pred, gt, [True, True], box_size=(100, 60)) == (1, 2)
+    assert pck_oracle(np.zeros((0, 2)), gt, [True, True], box_size=100) == (0, 2)
+
+
+def test_pck_threshold_is_strict_and_bad_box():
+    assert pck_oracle([[10.0, 0.0]], [[0.0, 0.0]], [True], box_size=100) == (0, 1)
+    with pytest.raises(ValueError, match="box size"):
+        pck_oracle([[0, 0]], [[0, 0]], [True], box_size=0)
+
+
+def test_pck_table_mean():
+    t = pck_table({"car": (3, 4), "chair": (1, 2), "empty": (0, 0)})
+    assert t["car"] == 0.75 and np.isnan(t["empty"]) and t["mean"] == pytest.approx(0.625)
