@@ -1,0 +1,28 @@
+# Parameters of starmap_node (starmap_ros/node_params.py declares them with descriptions and ranges; a test
+# checks that this file and the declarations agree). Floats must be written with a decimal point.
+# read-only = fixed at start; the others may change at run time (`ros2 param set`) from the next frame on.
+/**/starmap_node:
+  ros__parameters:
+    # --- structural (read-only) ---
+    model_path: ""              # StarMap .onnx; "" = the shipped models/starmap_default.onnx (package / share)
+    input_size: 0               # crop side px; 0 = the model's (otherwise must equal it)
+    threads: 2                  # ONNX Runtime intra-op threads
+    detections_type: "vision_msgs"  # vision_msgs (Detection2DArray) | box_table (PointCloud2) | none (whole image)
+    sync_slop: 0.05             # s, largest image/detections stamp difference paired (0 = exact only)
+    sync_queue_size: 10         # messages kept per input while waiting for a partner
+    use_camera_info: false      # subscribe camera_info for the pose position ray
+    diagnostics_period: 1.0     # s between /diagnostics messages
+    # --- decoding (run time) ---
+    peak_threshold: 0.05        # starmap value a peak must exceed (paper: 0.05)
+    crop_scale: 1.5             # crop side / longer box side (paper: 1.5)
+    max_detections: 20          # boxes per frame, highest scores first
+    min_box_size: 4.0           # px, boxes with a shorter longer side are rejected
+    min_keypoints: 3            # keypoints needed for an orientation
+    solver: "depth"             # depth (similarity with the depth channel) | pnp (weak perspective)
+    keypoint_id_max_distance: 0.0  # canonical units; 0 = always the nearest template keypoint
+    max_peaks: 0                # highest peaks kept per object; 0 = all
+    class_names: ""             # "chair,car,...": integer class id i -> i-th category name; "" = ids are names
+    object_sizes: ""            # "car=4.2,chair=0.9" metres, metric positions with use_camera_info
+    # --- outputs (run time) ---
+    publish_markers: false      # build ~/markers even without subscribers
+    publish_debug_image: false  # build ~/debug_image even without subscribers

@@ -1,0 +1,342 @@
+"""The rclpy node ``starmap_node``: images (+ detection boxes) in, keypoints and orientations out.
+
+Run: ``python -m starmap_ros.node --ros-args --params-file config/starmap.yaml`` (or the console script
+``starmap_node``, or ``ros2 launch starmap_ros starmap.launch.py`` in a ROS workspace).
+
+Topics (relative names, so namespaces and remapping work):
+- in: ``image`` (sensor_msgs/Image), ``detections`` (vision_msgs/Detection2DArray or a box-table PointCloud2,
+  parameter ``detections_type``; ``none`` = each image is one object), ``camera_info`` with use_camera_info.
+  Sensor-data QoS (best effort) by default; ``qos_overrides./<topic>.subscription.*`` parameters change it.
+- out (reliable, the image's header): ``~/keypoints`` PointCloud2, ``~/pose`` PoseStamped per object with an
+  estimate, ``~/poses`` PoseArray per frame (zero quaternion = no estimate), ``~/markers`` and
+  ``~/debug_image`` (built only when subscribed or asked for), ``/diagnostics``. See result_messages for the
+  position convention.
+
+Threads: subscriptions run in one callback group of a MultiThreadedExecutor and only pair messages (the
+synchroniser's lock is held just for that) and put the pair in a LatestFrameSlot; a separate worker thread
+takes the newest frame and runs the pipeline (ONNX Runtime releases the GIL), so parameters, diagnostics and
+the inputs stay live during inference and frames arriving meanwhile replace each other (counted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.exceptions import InvalidParameterTypeException, ParameterException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_policy_name_from_kind, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
+
+from starmap_ros.detections import boxes_from_box_table, boxes_from_detection2d_array
+from starmap_ros.diagnostics import NodeStats, diagnostic_array
+from starmap_ros.image_codec import image_to_array
+from starmap_ros.inference import ModelLoadError, StarMapSession
+from starmap_ros.node_params import PARAMETERS, SPECS, declare_parameters
+from starmap_ros.pipeline import StarMapPipeline
+from starmap_ros.result_messages import (
+    PinholeCamera,
+    debug_image_message,
+    keypoints_message,
+    marker_array_message,
+    pose_array_message,
+    pose_stamped_messages,
+)
+from starmap_ros.ros_env import resolve_model_path
+from starmap_ros.sync import LatestFrameSlot, StampSynchronizer, stamp_to_ns
+
+NODE_NAME = "starmap_node"
+THROTTLE_S = 5.0
+OUTPUT_QOS = QoSProfile(depth=10)
+
+
+class StartupError(RuntimeError):
+    """The node cannot start (bad parameter, missing model or message package); the text says what to do."""
+
+
+def detections_interface(kind: str):
+    """(message class, converter to Boxes) for ``detections_type``; (None, None) for "none"."""
+    if kind == "box_table":
+        from sensor_msgs.msg import PointCloud2
+
+        return PointCloud2, boxes_from_box_table
+    if kind == "vision_msgs":
+        try:
+            from vision_msgs.msg import Detection2DArray
+        except ImportError as error:
+            raise StartupError("detections_type is 'vision_msgs' but the vision_msgs package is not "
+                               "installed: install it (ros-jazzy-vision-msgs), or set detections_type to "
+                               "'box_table' (a PointCloud2 box table) or 'none' (the whole image is one "
+                               "object)") from error
+        return Detection2DArray, boxes_from_detection2d_array
+    return None, None
+
+
+class StarMapNode(Node):
+    """See the module docstring. Raises StartupError when it cannot start."""
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        try:
+            self._setup()
+        except StartupError:
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        try:
+            self._settings = declare_parameters(self)
+        except InvalidParameterTypeException as error:
+            raise StartupError(f"invalid parameter type: {error} (write floats with a decimal point, "
+                               f"e.g. 2.0)") from error
+        except (ValueError, ParameterException) as error:
+            raise StartupError(f"invalid parameters: {error}") from error
+        settings = self._settings
+        self._detections_type, self._boxes_from = detections_interface(settings.detections_type)
+        self._session = self._load_model()
+        self._pipeline = StarMapPipeline(self._session, settings.decode_config(), settings.class_name_map)
+        self._stats = NodeStats()
+        self._slot = LatestFrameSlot()
+        self._sync = StampSynchronizer(settings.sync_slop, settings.sync_queue_size) \
+            if self._detections_type is not None else None
+        self._sync_seen: dict[str, int] = {}
+        self._camera: PinholeCamera | None = None
+        self._create_publishers()
+        self._create_subscriptions()
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+        self._diagnostics_timer = self.create_timer(settings.diagnostics_period, self._publish_diagnostics)
+        self._stop = threading.Event()
+        self._worker = threading.Thread(target=self._work, name="starmap_inference", daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f"{NODE_NAME} ready: model {self._session.path} (input {self._session.input_size} px, grid "
+            f"{self._session.output_size}), detections_type {settings.detections_type}, "
+            f"subscribed to {self.resolve_topic_name('image')}")
+
+    def _load_model(self) -> StarMapSession:
+        settings = self._settings
+        try:
+            path = resolve_model_path(settings.model_path)
+            session = StarMapSession(path, threads=settings.threads)
+        except (FileNotFoundError, ModelLoadError) as error:
+            raise StartupError(f"cannot load the model (parameter model_path = '{settings.model_path}'): "
+                               f"{error}") from error
+        if settings.input_size and settings.input_size != session.input_size:
+            raise StartupError(f"parameter input_size = {settings.input_size} but the model {path} takes "
+                               f"{session.input_size} px crops: set input_size to 0 or {session.input_size}")
+        return session
+
+    def _create_publishers(self) -> None:
+        events = PublisherEventCallbacks(incompatible_qos=self._incompatible_qos("publisher"))
+        self._pub_keypoints = self.create_publisher(_msg("PointCloud2"), "~/keypoints", OUTPUT_QOS,
+                                                    event_callbacks=events)
+        self._pub_pose = self.create_publisher(_msg("PoseStamped"), "~/pose", OUTPUT_QOS,
+                                               event_callbacks=events)
+        self._pub_poses = self.create_publisher(_msg("PoseArray"), "~/poses", OUTPUT_QOS,
+                                                event_callbacks=events)
+        self._pub_markers = self.create_publisher(_msg("MarkerArray"), "~/markers", OUTPUT_QOS,
+                                                  event_callbacks=events)
+        self._pub_debug = self.create_publisher(_msg("Image"), "~/debug_image", OUTPUT_QOS,
+                                                event_callbacks=events)
+        self._pub_diagnostics = self.create_publisher(_msg("DiagnosticArray"), "/diagnostics", OUTPUT_QOS)
+
+    def _subscribe(self, msg_type, topic: str, callback) -> None:
+        self.create_subscription(
+            msg_type, topic, callback, qos_profile_sensor_data, callback_group=self._input_group,
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._incompatible_qos("subscription")),
+            qos_overriding_options=QoSOverridingOptions.with_default_policies())
+
+    def _create_subscriptions(self) -> None:
+        self._input_group = MutuallyExclusiveCallbackGroup()
+        self._subscribe(_msg("Image"), "image", self._on_image)
+        if self._detections_type is not None:
+            self._subscribe(self._detections_type, "detections", self._on_detections)
+        if self._settings.use_camera_info:
+            self._subscribe(_msg("CameraInfo"), "camera_info", self._on_camera_info)
+
+    def _incompatible_qos(self, kind: str):
+        advice = {
+            "subscription": "inputs are best effort + volatile by default (they hear reliable and "
+                            "best-effort publishers); the qos_overrides./<topic>.subscription.* parameters "
+                            "change them",
+            "publisher": "outputs are reliable + volatile, depth 10: subscribe with volatile durability",
+        }[kind]
+
+        def warn(info) -> None:
+            policy = qos_policy_name_from_kind(info.last_policy_kind)
+            self.get_logger().warning(
+                f"a {kind} of this node has {info.total_count} incompatible QoS peer(s) (policy {policy}): "
+                f"nothing flows between them; {advice}", throttle_duration_sec=THROTTLE_S)
+        return warn
+
+    # --- input callbacks: pairing only, never inference -------------------------------------------------
+    def _on_image(self, msg) -> None:
+        self._stats.received("images")
+        if self._sync is None:
+            self._enqueue(msg, None)
+            return
+        for image, detections, _ in self._sync.add_image(stamp_to_ns(msg.header.stamp), msg):
+            self._enqueue(image, detections)
+
+    def _on_detections(self, msg) -> None:
+        self._stats.received("detections")
+        for image, detections, _ in self._sync.add_detections(stamp_to_ns(msg.header.stamp), msg):
+            self._enqueue(image, detections)
+
+    def _on_camera_info(self, msg) -> None:
+        self._stats.received("camera_info")
+        try:
+            self._camera = PinholeCamera.from_camera_info(msg)
+        except ValueError as error:
+            self._report("bad_camera_info", str(error))
+
+    def _enqueue(self, image, detections) -> None:
+        if self._slot.put((image, detections)):
+            self._stats.dropped("frame_replaced")
+
+    # --- worker ------------------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            item = self._slot.take(timeout=0.2)
+            if item is None:
+                continue
+            try:
+                self._process(*item)
+            except Exception as error:  # the node must survive any single frame
+                self._report("frame_failed", f"frame failed: {type(error).__name__}: {error}")
+
+    def _report(self, reason: str, message: str) -> None:
+        self._stats.dropped(reason)
+        self._stats.error(message)
+        self.get_logger().error(message, throttle_duration_sec=THROTTLE_S)
+
+    def _process(self, image_msg, detections_msg) -> None:
+        settings = self._settings
+        try:
+            image = image_to_array(image_msg)
+        except ValueError as error:
+            self._report("bad_image", f"image rejected: {error}")
+            return
+        boxes = None
+        if detections_msg is not None:
+            try:
+                boxes = self._boxes_from(detections_msg)
+            except ValueError as error:
+                self._report("bad_detections", f"detections rejected: {error}")
+                return
+        self._pipeline.class_names = settings.class_name_map
+        frame = self._pipeline.process(image, boxes, settings.decode_config())
+        for reason, count in frame.dropped.items():
+            self._stats.dropped("box_" + reason, count)
+        self._publish(image, image_msg.header, frame, settings)
+
+    def _publish(self, image, header, frame, settings) -> None:
+        camera = self._camera if self._camera is not None else PinholeCamera.assumed(image.shape)
+        sizes = settings.object_size_map
+        self._pub_keypoints.publish(keypoints_message(frame, header))
+        for pose in pose_stamped_messages(frame, header, camera, sizes):
+            self._pub_pose.publish(pose)
+        self._pub_poses.publish(pose_array_message(frame, header, camera, sizes))
+        if settings.publish_markers or self._pub_markers.get_subscription_count():
+            self._pub_markers.publish(marker_array_message(frame, header, camera, sizes))
+        if settings.publish_debug_image or self._pub_debug.get_subscription_count():
+            self._pub_debug.publish(debug_image_message(image, frame, header))
+        latency_ms = (self.get_clock().now().nanoseconds - stamp_to_ns(header.stamp)) / 1e6
+        self._stats.frame(len(frame.objects), frame.num_estimates, frame.timing.model_ms, latency_ms)
+
+    # --- parameters and diagnostics ------------------------------------------------------------------------
+    def _check_parameters(self, parameters) -> SetParametersResult:
+        changes = {p.name: p.value for p in parameters if p.name in SPECS}
+        try:
+            self._settings.with_values(changes)
+        except ValueError as error:
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters) -> None:
+        changes = {p.name: p.value for p in parameters if p.name in SPECS}
+        if changes:
+            # one reference swap: the worker picks the new settings up at its next frame
+            self._settings = self._settings.with_values(changes)
+            self.get_logger().info(f"parameters changed: {changes}")
+
+    def _publish_diagnostics(self) -> None:
+        if self._sync is not None:
+            for reason, count in self._sync.counters().items():
+                if reason != "matched":
+                    self._stats.dropped("sync_" + reason, count - self._sync_seen.get(reason, 0))
+                    self._sync_seen[reason] = count
+        snap = self._stats.snapshot()
+        stamp = self.get_clock().now().to_msg()
+        self._pub_diagnostics.publish(diagnostic_array(snap, stamp, f"{self.get_name()}: StarMap pipeline",
+                                                       self.get_fully_qualified_name()))
+
+    def close(self) -> None:
+        """Stop the worker (waits for the frame in progress)."""
+        if getattr(self, "_worker", None) is not None:
+            self._stop.set()
+            self._slot.close()
+            self._worker.join(timeout=10.0)
+
+
+def _msg(name: str):
+    """Message classes by short name (imported here so module import stays cheap for --help)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray, PoseStamped
+    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+    from visualization_msgs.msg import MarkerArray
+
+    return {"DiagnosticArray": DiagnosticArray, "PoseArray": PoseArray, "PoseStamped": PoseStamped,
+            "CameraInfo": CameraInfo, "Image": Image, "PointCloud2": PointCloud2,
+            "MarkerArray": MarkerArray}[name]
+
+
+def _parse_cli(argv) -> None:
+    lines = [f"  {p.name} (default {p.default!r}{', read-only' if p.read_only else ''}): {p.description}"
+             for p in PARAMETERS]
+    parser = argparse.ArgumentParser(
+        prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="StarMap keypoints and viewpoints for detected objects (ROS 2 node). Configure it with "
+                    "ROS parameters: --ros-args --params-file config/starmap.yaml -p name:=value",
+        epilog="parameters:\n" + "\n".join(lines))
+    parser.parse_args(argv)
+
+
+def main(args=None) -> int:
+    """Entry point of ``starmap_node`` / ``python -m starmap_ros.node``; returns the exit status."""
+    argv = sys.argv if args is None else args
+    _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node, executor, status = None, None, 0
+    try:
+        node = StarMapNode()
+        executor = MultiThreadedExecutor(num_threads=3)
+        executor.add_node(node)
+        executor.spin()
+    except StartupError as error:
+        rclpy.logging.get_logger(NODE_NAME).error(f"{NODE_NAME} cannot start: {error}")
+        status = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.close()
+            # after Ctrl-C the context is already shut down and the node's logger can no longer reach rosout
+            print(f"[{NODE_NAME}] stopped", file=sys.stderr, flush=True)
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,199 @@
+"""The node's parameters: names, defaults, descriptions, ranges, and the validated settings they make.
+
+``PARAMETERS`` is the single list the node declares and ``config/starmap.yaml`` mirrors (a test checks they
+agree). Structural parameters (model, input size, threads, topics' types, synchroniser, camera model) are
+read-only; the decode and output parameters may change at run time and apply from the next frame.
+
+ROS parameters have no "None" and YAML cannot type an empty list, so: ``keypoint_id_max_distance`` 0 and
+``max_peaks`` 0 mean "no limit"; ``class_names`` and ``object_sizes`` are comma-separated strings.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+from starmap_ros.pipeline import DecodeConfig
+from starmap_ros.viewpoint import METHODS
+
+DETECTIONS_TYPES = ("vision_msgs", "box_table", "none")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter. ``limits`` (low, high) become a FloatingPointRange / IntegerRange;
+    ``choices`` are checked by the node's set-parameters callback."""
+
+    name: str
+    default: object
+    description: str
+    read_only: bool = False
+    limits: tuple | None = None
+    choices: tuple | None = None
+
+
+PARAMETERS: tuple[ParamSpec, ...] = (
+    ParamSpec("model_path", "", "StarMap ONNX model file; empty = the shipped models/starmap_default.onnx "
+              "(next to the module or in share/starmap_ros)", read_only=True),
+    ParamSpec("input_size", 0, "crop side in pixels; 0 = the model's, otherwise it must equal the model's",
+              read_only=True, limits=(0, 2048)),
+    ParamSpec("threads", 2, "ONNX Runtime intra-op threads", read_only=True, limits=(1, 64)),
+    ParamSpec("detections_type", "vision_msgs", "type of the 'detections' topic: vision_msgs "
+              "(Detection2DArray), box_table (PointCloud2 box table) or none (the whole image is one object)",
+              read_only=True, choices=DETECTIONS_TYPES),
+    ParamSpec("sync_slop", 0.05, "largest image/detections stamp difference paired, seconds (0 = exact)",
+              read_only=True, limits=(0.0, 10.0)),
+    ParamSpec("sync_queue_size", 10, "images and detection sets kept while waiting for a partner",
+              read_only=True, limits=(1, 1000)),
+    ParamSpec("use_camera_info", False, "subscribe 'camera_info' for the pose position ray (otherwise a "
+              "pinhole with focal length = image width and the principal point at the image centre)",
+              read_only=True),
+    ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", read_only=True,
+              limits=(0.1, 60.0)),
+    ParamSpec("peak_threshold", 0.05, "starmap value a keypoint peak must exceed", limits=(0.0, 1.0)),
+    ParamSpec("crop_scale", 1.5, "crop side / longer box side", limits=(1.0, 4.0)),
+    ParamSpec("max_detections", 20, "boxes processed per frame (the highest scores)", limits=(1, 200)),
+    ParamSpec("min_box_size", 4.0, "boxes whose longer side is below this many pixels are rejected",
+              limits=(0.0, 10000.0)),
+    ParamSpec("min_keypoints", 3, "keypoints needed for an orientation", limits=(3, 100)),
+    ParamSpec("solver", "depth", "viewpoint solver: depth (similarity with the depth channel) or pnp "
+              "(weak-perspective, depth ignored)", choices=METHODS),
+    ParamSpec("keypoint_id_max_distance", 0.0, "canonical-unit cut-off for template keypoint ids; 0 = none",
+              limits=(0.0, 10.0)),
+    ParamSpec("max_peaks", 0, "keep only the highest peaks per object; 0 = all", limits=(0, 1000)),
+    ParamSpec("class_names", "", "comma-separated category names for integer class ids (id i -> i-th name); "
+              "empty = class ids are category names"),
+    ParamSpec("object_sizes", "", "comma-separated category=metres (largest object side) for a metric pose "
+              "position with use_camera_info; empty = positions at unit depth"),
+    ParamSpec("publish_markers", False, "build ~/markers even without subscribers"),
+    ParamSpec("publish_debug_image", False, "build ~/debug_image even without subscribers"),
+)
+
+PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
+RUNTIME_PARAMETERS = tuple(p.name for p in PARAMETERS if not p.read_only)
+SPECS = {p.name: p for p in PARAMETERS}
+
+
+def parse_class_names(text: str) -> dict[str, str]:
+    """"chair,car" -> {"0": "chair", "1": "car"} (empty entries keep the id as the name)."""
+    names = [part.strip() for part in str(text).split(",")] if str(text).strip() else []
+    return {str(i): name for i, name in enumerate(names) if name}
+
+
+def parse_object_sizes(text: str) -> dict[str, float]:
+    """"car=4.2, chair=0.9" -> {"car": 4.2, "chair": 0.9}; raises ValueError naming a bad entry."""
+    sizes = {}
+    for part in (p.strip() for p in str(text).split(",")):
+        if not part:
+            continue
+        name, sep, value = part.partition("=")
+        try:
+            size = float(value)
+        except ValueError:
+            size = math.nan
+        if not sep or not name.strip() or not (math.isfinite(size) and size > 0):
+            raise ValueError(f"object_sizes entry '{part}' must be category=metres with metres > 0")
+        sizes[name.strip()] = size
+    return sizes
+
+
+@dataclass(frozen=True)
+class NodeSettings:
+    """All parameter values, checked. Build with ``from_values``; ``decode_config`` is the pipeline's part."""
+
+    model_path: str
+    input_size: int
+    threads: int
+    detections_type: str
+    sync_slop: float
+    sync_queue_size: int
+    use_camera_info: bool
+    diagnostics_period: float
+    peak_threshold: float
+    crop_scale: float
+    max_detections: int
+    min_box_size: float
+    min_keypoints: int
+    solver: str
+    keypoint_id_max_distance: float
+    max_peaks: int
+    class_names: str
+    object_sizes: str
+    publish_markers: bool
+    publish_debug_image: bool
+
+    @classmethod
+    def from_values(cls, values: dict) -> NodeSettings:
+        """Settings from a name -> value dict (every parameter); raises ValueError naming the bad one."""
+        missing = [name for name in PARAMETER_NAMES if name not in values]
+        if missing:
+            raise ValueError(f"parameters missing: {missing}")
+        for spec in PARAMETERS:
+            _check_value(spec, values[spec.name])
+        settings = cls(**{f.name: values[f.name] for f in fields(cls)})
+        settings.decode_config()
+        parse_object_sizes(settings.object_sizes)
+        return settings
+
+    def with_values(self, changes: dict) -> NodeSettings:
+        """A checked copy with some parameters changed."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(changes)
+        return NodeSettings.from_values(values)
+
+    def decode_config(self) -> DecodeConfig:
+        return DecodeConfig(
+            peak_threshold=float(self.peak_threshold), crop_scale=float(self.crop_scale),
+            max_detections=int(self.max_detections), min_box_size=float(self.min_box_size),
+            min_keypoints=int(self.min_keypoints), solver=str(self.solver),
+            keypoint_id_max_distance=float(self.keypoint_id_max_distance) or None,
+            max_peaks=int(self.max_peaks) or None)
+
+    @property
+    def class_name_map(self) -> dict[str, str]:
+        return parse_class_names(self.class_names)
+
+    @property
+    def object_size_map(self) -> dict[str, float]:
+        return parse_object_sizes(self.object_sizes)
+
+
+def _check_value(spec: ParamSpec, value) -> None:
+    kind = type(spec.default)
+    ok_type = isinstance(value, kind) and not (kind is int and isinstance(value, bool))
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        ok_type = True
+    if not ok_type:
+        raise ValueError(f"parameter '{spec.name}' must be a {kind.__name__}, got {value!r}")
+    if spec.limits is not None and not (spec.limits[0] <= value <= spec.limits[1]):
+        raise ValueError(f"parameter '{spec.name}' = {value} is outside [{spec.limits[0]}, {spec.limits[1]}]")
+    if spec.choices is not None and value not in spec.choices:
+        raise ValueError(f"parameter '{spec.name}' = {value!r} must be one of {list(spec.choices)}")
+
+
+def descriptor_for(spec: ParamSpec):
+    """The rcl_interfaces ParameterDescriptor of a ParamSpec (description, range, read-only, choices text)."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+
+    types = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+             float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+    descriptor = ParameterDescriptor(name=spec.name, type=types[type(spec.default)],
+                                     description=spec.description, read_only=spec.read_only)
+    if spec.choices is not None:
+        descriptor.additional_constraints = "one of: " + ", ".join(spec.choices)
+    if spec.limits is not None and isinstance(spec.default, float):
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(spec.limits[0]),
+                                                              to_value=float(spec.limits[1]), step=0.0)]
+    elif spec.limits is not None:
+        descriptor.integer_range = [IntegerRange(from_value=int(spec.limits[0]), to_value=int(spec.limits[1]),
+                                                 step=1)]
+    return descriptor
+
+
+def declare_parameters(node) -> NodeSettings:
+    """Declare every parameter on an rclpy node and return the checked settings (ValueError if invalid)."""
+    values = {}
+    for spec in PARAMETERS:
+        parameter = node.declare_parameter(spec.name, spec.default, descriptor_for(spec))
+        values[spec.name] = parameter.value
+    return NodeSettings.from_values(values)

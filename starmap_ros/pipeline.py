@@ -1,0 +1,309 @@
+"""The ROS-free StarMap pipeline: (RGB image, detection boxes) -> per-object keypoints and orientations.
+
+One pipeline serves the node, the bag tools and the tests. For a frame it validates the boxes
+(``detections.validate_boxes``), cuts one square crop per kept box (``crop.crop_transform_for_box`` +
+``warp_crop``), normalises them (``ModelSpec.normalize``), runs all crops in one batched model call, and
+decodes each output (``decode.decode``), solves its viewpoint (``viewpoint.solve_viewpoint``) and names its
+keypoints (``keypoint_ids.assign_keypoint_ids`` with the model's own category templates,
+``ModelSpec.templates_json``).
+
+Frames: rotations go from the object's canonical frame to the crop's view frame (x right, y up, z toward
+the camera) and, for ROS, to the image's optical frame (x right, y down, z forward;
+``geometry.view_to_optical``).
+The crop is treated as seen along the camera axis (the paper's weak-perspective approximation): no correction
+is applied for a box away from the image centre. Keypoints are reported in image pixels (0-based, x = column).
+
+``process_outputs`` is split out so that cached network outputs can be decoded again with other settings
+(the bag tuning tool) without re-running the model.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field, replace
+from typing import Protocol
+
+import numpy as np
+
+from starmap_ros.crop import CropTransform, crop_transform_for_box, warp_crop
+from starmap_ros.decode import decode
+from starmap_ros.detections import Boxes, validate_boxes
+from starmap_ros.geometry import quaternion_from_matrix, view_to_optical
+from starmap_ros.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
+from starmap_ros.model_spec import ModelSpec
+from starmap_ros.viewpoint import METHODS, solve_viewpoint
+
+STATUS_OK = "ok"
+STATUS_TOO_FEW = "too_few_keypoints"
+STATUS_DEGENERATE = "degenerate"
+REJECTED_PREFIX = "rejected_box:"
+
+
+class ModelRunner(Protocol):
+    """What the pipeline needs from a model: its ``ModelSpec`` and a batched ``run`` (``StarMapSession``)."""
+
+    spec: ModelSpec
+
+    def run(self, batch: np.ndarray) -> np.ndarray:  # float32 (N, 3, S, S) -> (N, 5, G, G)
+        ...
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Per-frame settings. peak_threshold: starmap value a peak must exceed; crop_scale: crop side / longer
+    box side; max_detections: boxes kept per frame (highest scores); min_box_size: longer box side in image
+    px below which a box is rejected; min_keypoints: peaks needed for a viewpoint (>= 3); solver: "depth"
+    (similarity with the depth channel) or "pnp" (weak-perspective); keypoint_id_max_distance: canonical-
+    unit cut-off for template ids (None = always the nearest); max_peaks: keep the highest peaks (None = all).
+    """
+
+    peak_threshold: float = 0.05
+    crop_scale: float = 1.5
+    max_detections: int = 20
+    min_box_size: float = 4.0
+    min_keypoints: int = 3
+    solver: str = "depth"
+    keypoint_id_max_distance: float | None = None
+    max_peaks: int | None = None
+
+    def __post_init__(self) -> None:
+        checks = [
+            (np.isfinite(self.peak_threshold), "peak_threshold must be a finite number (starmap units, 0-1)"),
+            (np.isfinite(self.crop_scale) and self.crop_scale > 0,
+             "crop_scale must be > 0 (1.5 in the paper)"),
+            (int(self.max_detections) >= 1, "max_detections must be >= 1"),
+            (np.isfinite(self.min_box_size) and self.min_box_size >= 0, "min_box_size must be >= 0 pixels"),
+            (int(self.min_keypoints) >= 3, "min_keypoints must be >= 3 (a rotation needs three points)"),
+            (self.solver in METHODS, f"solver must be one of {METHODS}"),
+            (self.keypoint_id_max_distance is None or self.keypoint_id_max_distance > 0,
+             "keypoint_id_max_distance must be > 0 canonical units or None (no cut-off)"),
+            (self.max_peaks is None or int(self.max_peaks) >= 1,
+             "max_peaks must be >= 1 or None (all peaks)"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"DecodeConfig: {message}; got {self}")
+
+    def with_changes(self, **changes) -> DecodeConfig:
+        """A validated copy with some fields changed (raises ValueError naming the bad one)."""
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class ObjectResult:
+    """One input detection. Arrays: keypoints_xy (K, 2) image px; keypoint_scores, keypoint_ids (-1 = no
+    template point), depth (K,) crop-side units toward the camera; canview (K, 3) canonical units.
+    rotation_view / rotation_optical (3, 3) canonical -> view / optical frame, quaternion (x, y, z, w) in the
+    optical frame, scale (canonical -> crop-side units), all None without an estimate. transform: the crop
+    (None for a rejected box)."""
+
+    detection_index: int
+    box: np.ndarray
+    class_id: str
+    category: str
+    detection_score: float
+    status: str
+    keypoints_xy: np.ndarray
+    keypoint_scores: np.ndarray
+    keypoint_ids: np.ndarray
+    canview: np.ndarray
+    depth: np.ndarray
+    rotation_view: np.ndarray | None = None
+    rotation_optical: np.ndarray | None = None
+    quaternion: np.ndarray | None = None
+    scale: float | None = None
+    residual: float | None = None
+    transform: CropTransform | None = None
+
+    @property
+    def has_estimate(self) -> bool:
+        return self.rotation_optical is not None
+
+    @property
+    def num_keypoints(self) -> int:
+        return int(self.keypoints_xy.shape[0])
+
+
+@dataclass(frozen=True)
+class FrameTiming:
+    """Milliseconds spent cropping + normalising, in the model call, and decoding + solving."""
+
+    crop_ms: float = 0.0
+    model_ms: float = 0.0
+    decode_ms: float = 0.0
+
+    @property
+    def total_ms(self) -> float:
+        return self.crop_ms + self.model_ms + self.decode_ms
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """All detections of one frame in input order, the rejected-box counts by reason, and the timing."""
+
+    objects: list[ObjectResult]
+    dropped: dict[str, int]
+    timing: FrameTiming
+    image_shape: tuple[int, int]
+    whole_image: bool = False
+
+    @property
+    def num_estimates(self) -> int:
+        return sum(1 for o in self.objects if o.has_estimate)
+
+
+@dataclass(frozen=True)
+class PreparedCrops:
+    """The model input of a frame: batch float32 (N, 3, S, S), one transform per kept box, all input boxes,
+    the kept boxes and their indices into the input, each rejected input index's reason, counts by reason."""
+
+    batch: np.ndarray
+    boxes: Boxes
+    transforms: list[CropTransform]
+    kept: Boxes
+    kept_indices: np.ndarray
+    rejected: dict[int, str] = field(default_factory=dict)
+    dropped: dict[str, int] = field(default_factory=dict)
+
+
+def _rejection_reasons(boxes: Boxes, kept_indices, image_shape, min_size: float) -> dict[int, str]:
+    """Reason per dropped box: its own check, or "over_max_detections" when it passes alone."""
+    kept = set(int(i) for i in kept_indices)
+    reasons = {}
+    for index in range(len(boxes)):
+        if index in kept:
+            continue
+        _, alone, dropped = validate_boxes(boxes.subset([index]), image_shape, min_size, None)
+        reasons[index] = "over_max_detections" if alone.size else next(k for k, v in dropped.items() if v)
+    return reasons
+
+
+def _as_boxes(boxes) -> Boxes:
+    if isinstance(boxes, Boxes):
+        return boxes
+    xyxy = np.asarray(boxes, dtype=np.float64)
+    if xyxy.size and (xyxy.ndim != 2 or xyxy.shape[1] != 4):
+        raise ValueError(f"boxes must be a Boxes or an (N, 4) array of (x_min, y_min, x_max, y_max), "
+                         f"got shape {xyxy.shape}")
+    n = xyxy.shape[0] if xyxy.size else 0
+    return Boxes(xyxy.reshape(n, 4), np.ones(n), ("",) * n)
+
+
+def _check_image(image) -> np.ndarray:
+    arr = np.asarray(image)
+    if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3 or min(arr.shape[:2]) < 1:
+        raise ValueError(f"image must be an RGB uint8 array (H, W, 3), got shape {arr.shape} dtype "
+                         f"{arr.dtype} (convert messages with image_codec.image_to_array)")
+    return arr
+
+
+class StarMapPipeline:
+    """Crops, one batched model call, decoding. ``runner``: a ``StarMapSession`` or anything with ``spec``
+    and ``run``. ``class_names`` maps a detection class id (string) to a template category; ids not in it
+    are used as category names themselves, and unknown categories get keypoint ids -1."""
+
+    def __init__(self, runner: ModelRunner, config: DecodeConfig | None = None,
+                 class_names: dict[str, str] | None = None):
+        self.runner = runner
+        self.spec: ModelSpec = runner.spec
+        self.config = config or DecodeConfig()
+        self.class_names = dict(class_names or {})
+        try:
+            self.templates: dict[str, Template] = templates_from_json(json.loads(self.spec.templates_json))
+        except (ValueError, TypeError) as error:
+            raise ValueError(f"the model's templates metadata is malformed: {error}") from error
+
+    def category_of(self, class_id: str) -> str:
+        return self.class_names.get(class_id, class_id)
+
+    def prepare_crops(self, image: np.ndarray, boxes=None, config: DecodeConfig | None = None
+                      ) -> PreparedCrops:
+        """Validate boxes (None = the whole image is one object) and build the normalised crop batch."""
+        cfg = config or self.config
+        img = _check_image(image)
+        all_boxes = Boxes.whole_image(img.shape) if boxes is None else _as_boxes(boxes)
+        kept, kept_indices, dropped = validate_boxes(all_boxes, img.shape, cfg.min_box_size,
+                                                     cfg.max_detections)
+        size = int(self.spec.input_size)
+        transforms = [crop_transform_for_box(box, size, cfg.crop_scale, img.shape) for box in kept.xyxy]
+        crops = np.empty((len(transforms), size, size, 3), dtype=np.uint8)
+        for i, transform in enumerate(transforms):
+            crops[i] = warp_crop(img, transform)
+        rejected = _rejection_reasons(all_boxes, kept_indices, img.shape, cfg.min_box_size) \
+            if len(kept) < len(all_boxes) else {}
+        return PreparedCrops(self.spec.normalize(crops), all_boxes, transforms, kept, kept_indices, rejected,
+                             dropped)
+
+    def process(self, image: np.ndarray, boxes=None, config: DecodeConfig | None = None) -> FrameResult:
+        """Run the pipeline on an RGB uint8 (H, W, 3) image and Boxes / (N, 4) boxes (None = whole image).
+
+        ``config`` overrides the pipeline's DecodeConfig for this frame.
+        """
+        cfg = config or self.config
+        start = time.perf_counter()
+        prepared = self.prepare_crops(image, boxes, cfg)
+        after_crop = time.perf_counter()
+        outputs = self.runner.run(prepared.batch) if len(prepared.transforms) else \
+            np.zeros((0, 5, self.spec.output_size, self.spec.output_size), np.float32)
+        after_model = time.perf_counter()
+        decoded = self.process_outputs(outputs, prepared.transforms, prepared.kept, prepared.kept_indices,
+                                       cfg)
+        objects = self._merge(decoded, prepared.rejected, prepared.boxes)
+        timing = FrameTiming((after_crop - start) * 1e3, (after_model - after_crop) * 1e3,
+                             (time.perf_counter() - after_model) * 1e3)
+        return FrameResult(objects, dict(prepared.dropped), timing, tuple(np.shape(image)[:2]), boxes is None)
+
+    def _merge(self, decoded: list[ObjectResult], rejected: dict[int, str], boxes: Boxes
+               ) -> list[ObjectResult]:
+        objects = {o.detection_index: o for o in decoded}
+        for index, reason in rejected.items():
+            objects[index] = self._rejected_object(index, boxes, reason)
+        return [objects[i] for i in sorted(objects)]
+
+    def _rejected_object(self, index: int, boxes: Boxes, reason: str) -> ObjectResult:
+        class_id = boxes.class_ids[index]
+        return ObjectResult(index, np.array(boxes.xyxy[index]), class_id, self.category_of(class_id),
+                            float(boxes.scores[index]), REJECTED_PREFIX + reason, np.zeros((0, 2)),
+                            np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
+
+    def process_outputs(self, outputs: np.ndarray, transforms: list[CropTransform], boxes: Boxes,
+                        detection_indices=None, config: DecodeConfig | None = None) -> list[ObjectResult]:
+        """Decode network outputs (N, 5, G, G) of the crops ``transforms`` of the kept ``boxes`` (N of each).
+
+        detection_indices: (N,) index of each box in the frame's input (default 0..N-1).
+        """
+        cfg = config or self.config
+        out = np.asarray(outputs)
+        n = len(transforms)
+        if out.ndim != 4 or out.shape[0] != n or len(boxes) != n:
+            raise ValueError(f"process_outputs: need outputs (N, 5, G, G), N transforms and N boxes; got "
+                             f"outputs {out.shape}, {n} transforms, {len(boxes)} boxes")
+        indices = np.arange(n) if detection_indices is None else np.asarray(detection_indices).reshape(-1)
+        return [self._decode_object(out[i], transforms[i], boxes, i, int(indices[i]), cfg) for i in range(n)]
+
+    def _decode_object(self, output: np.ndarray, transform: CropTransform, boxes: Boxes, i: int,
+                       detection_index: int, cfg: DecodeConfig) -> ObjectResult:
+        keypoints = decode(output, cfg.peak_threshold, cfg.max_peaks)
+        grid = int(output.shape[-1])
+        xy = transform.grid_to_image(keypoints.grid_xy, grid) if len(keypoints) else np.zeros((0, 2))
+        class_id = boxes.class_ids[i]
+        category = self.category_of(class_id)
+        template = self.templates.get(category)
+        if template is None:
+            ids = np.full(len(keypoints), -1, dtype=np.int64)
+        else:
+            ids, _ = assign_keypoint_ids(keypoints.canview, template, cfg.keypoint_id_max_distance)
+        common = dict(detection_index=detection_index, box=np.array(boxes.xyxy[i]), class_id=class_id,
+                      category=category, detection_score=float(boxes.scores[i]), keypoints_xy=xy,
+                      keypoint_scores=keypoints.scores, keypoint_ids=ids, canview=keypoints.canview,
+                      depth=keypoints.depth, transform=transform)
+        if len(keypoints) < cfg.min_keypoints:
+            return ObjectResult(status=STATUS_TOO_FEW, **common)
+        solution = solve_viewpoint(keypoints, cfg.solver, cfg.min_keypoints)
+        if solution is None:
+            return ObjectResult(status=STATUS_DEGENERATE, **common)
+        optical = view_to_optical(solution.rotation)
+        return ObjectResult(status=STATUS_OK, rotation_view=solution.rotation, rotation_optical=optical,
+                            quaternion=quaternion_from_matrix(optical), scale=float(solution.scale),
+                            residual=float(solution.residual), **common)

@@ -1,0 +1,89 @@
+"""Where the package's files are, and the DDS environment for processes that move images.
+
+Packaged files (the shipped model, config/*.yaml, the Fast DDS profile) are looked up in this order:
+next to the module (``starmap_ros/models/...``: a source checkout or a pip install with package data), the
+source tree's top level (``config/...`` in a checkout), then ``share/starmap_ros`` found through the ament
+index (a colcon workspace that has been sourced). ``AMENT_PREFIX_PATH`` is unset outside a workspace, so the
+ament index is only the last resort.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PACKAGE_NAME = "starmap_ros"
+DEFAULT_MODEL = "models/starmap_default.onnx"
+DEFAULT_CONFIG = "config/starmap.yaml"
+FASTDDS_PROFILE = "config/fastdds_profile.xml"
+_MODULE_DIR = Path(__file__).resolve().parent
+
+
+def share_directory() -> Path | None:
+    """``share/starmap_ros`` of a sourced workspace via the ament index, or None when not found."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+    except ImportError:
+        return None
+    try:
+        return Path(get_package_share_directory(PACKAGE_NAME))
+    except (PackageNotFoundError, LookupError, OSError, ValueError):
+        return None
+
+
+def candidate_paths(relative: str) -> list[Path]:
+    """Where ``relative`` (e.g. "models/x.onnx", "config/starmap.yaml") may lie, in lookup order."""
+    candidates = [_MODULE_DIR / relative, _MODULE_DIR.parent / relative]
+    share = share_directory()
+    if share is not None:
+        candidates.append(share / relative)
+    return candidates
+
+
+def find_package_file(relative: str) -> Path | None:
+    """The first existing file of ``candidate_paths(relative)``, or None."""
+    return next((p for p in candidate_paths(relative) if p.is_file()), None)
+
+
+def resolve_model_path(model_path: str) -> Path:
+    """The model file for the ``model_path`` parameter: empty means the shipped model (see the module doc);
+    a relative path is taken from the working directory first, then as a package file. Raises
+    FileNotFoundError naming the parameter and every place looked at."""
+    if model_path:
+        path = Path(model_path).expanduser()
+        if path.is_file():
+            return path
+        packaged = None if path.is_absolute() else find_package_file(str(path))
+        if packaged is not None:
+            return packaged
+        raise FileNotFoundError(f"model_path '{model_path}' does not exist (set the model_path parameter "
+                                f"to an exported StarMap .onnx file)")
+    found = find_package_file(DEFAULT_MODEL)
+    if found is None:
+        looked = ", ".join(str(p) for p in candidate_paths(DEFAULT_MODEL))
+        raise FileNotFoundError(f"the shipped model {DEFAULT_MODEL} was not found (looked in: {looked}); "
+                                f"set the model_path parameter to an exported StarMap .onnx file")
+    return found
+
+
+def fastdds_profile_path() -> Path:
+    """The package's Fast DDS XML profile (16 MiB shared memory + 4 MiB UDP buffers)."""
+    found = find_package_file(FASTDDS_PROFILE)
+    if found is None:
+        raise FileNotFoundError(f"{FASTDDS_PROFILE} not found in {candidate_paths(FASTDDS_PROFILE)}")
+    return found
+
+
+def dds_environment(domain_id: int, base: dict | None = None, profile: bool = True) -> dict[str, str]:
+    """An environment for a ROS process on loopback only: ``ROS_DOMAIN_ID``, localhost discovery and (with
+    ``profile``) the package's Fast DDS profile, on top of ``base`` (default: this process's environment)."""
+    if not 0 <= int(domain_id) <= 232:
+        raise ValueError(f"ROS_DOMAIN_ID must be 0-232, got {domain_id}")
+    env = dict(os.environ if base is None else base)
+    env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if profile:
+        path = str(fastdds_profile_path())
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = path
+        env["FASTDDS_DEFAULT_PROFILES_FILE"] = path
+    return env

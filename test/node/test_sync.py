@@ -1,0 +1,216 @@
+"""The stamp synchroniser and the newest-frame slot: exact, slop, out of order, overflow, threads."""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from starmap_ros.sync import SYNC_DROP_REASONS, LatestFrameSlot, StampSynchronizer, stamp_to_ns
+
+MS = 1_000_000  # nanoseconds per millisecond
+
+
+def pairs_of(result):
+    return [(image, det, stamp) for image, det, stamp in result]
+
+
+def drops(sync):
+    counters = sync.counters()
+    return {k: v for k, v in counters.items() if v and k != "matched"}
+
+
+def test_exact_match_either_arrival_order():
+    sync = StampSynchronizer(slop_s=0.0, queue_size=4)
+    assert sync.add_image(100 * MS, "img100") == []
+    assert pairs_of(sync.add_detections(100 * MS, "det100")) == [("img100", "det100", 100 * MS)]
+    assert sync.add_detections(200 * MS, "det200") == []
+    assert pairs_of(sync.add_image(200 * MS, "img200")) == [("img200", "det200", 200 * MS)]
+    assert sync.pending() == (0, 0) and sync.counters()["matched"] == 2 and drops(sync) == {}
+
+
+def test_without_slop_near_stamps_never_match():
+    sync = StampSynchronizer(slop_s=0.0, queue_size=4)
+    sync.add_image(100 * MS, "img")
+    assert sync.add_detections(100 * MS + 1, "det") == []
+    assert sync.pending() == (1, 1)
+
+
+def test_slop_matches_within_and_not_beyond():
+    sync = StampSynchronizer(slop_s=0.010, queue_size=4)
+    sync.add_image(100 * MS, "img100")
+    assert sync.add_detections(111 * MS, "det111") == []  # 11 ms > 10 ms slop
+    pairs = pairs_of(sync.add_image(120 * MS, "img120"))
+    assert pairs == [("img120", "det111", 120 * MS)]  # stamp is the image's
+    assert drops(sync) == {"image_unmatched": 1}  # img100 can no longer get detections
+
+
+def test_slop_boundary_is_inclusive():
+    sync = StampSynchronizer(slop_s=0.010, queue_size=4)
+    sync.add_image(0, "img")
+    assert len(sync.add_detections(10 * MS, "det")) == 1
+
+
+def test_exact_stamp_wins_over_an_earlier_near_one():
+    sync = StampSynchronizer(slop_s=0.050, queue_size=8)
+    sync.add_detections(97 * MS, "det97")
+    sync.add_detections(100 * MS, "det100")
+    assert pairs_of(sync.add_image(100 * MS, "img100")) == [("img100", "det100", 100 * MS)]
+    assert drops(sync) == {"detections_unmatched": 1}
+
+
+def test_approximate_match_needs_mutual_nearest():
+    sync = StampSynchronizer(slop_s=0.020, queue_size=8)
+    sync.add_image(100 * MS, "img100")
+    sync.add_image(110 * MS, "img110")
+    # det 109's nearest image is img110, so img100 must not take it; img110 then does
+    pairs = pairs_of(sync.add_detections(109 * MS, "det109"))
+    assert pairs == [("img110", "det109", 110 * MS)]
+    assert drops(sync) == {"image_unmatched": 1}
+
+
+def test_nearest_tie_goes_to_the_earlier_detection():
+    sync = StampSynchronizer(slop_s=0.010, queue_size=8)
+    sync.add_detections(95 * MS, "det95")
+    sync.add_detections(105 * MS, "det105")
+    assert pairs_of(sync.add_image(100 * MS, "img100")) == [("img100", "det95", 100 * MS)]
+    assert sync.pending() == (0, 1)  # det105 is newer than the match and may still pair
+
+
+def test_out_of_order_images_and_detections():
+    sync = StampSynchronizer(slop_s=0.0, queue_size=8)
+    sync.add_image(300 * MS, "img300")
+    sync.add_image(200 * MS, "img200")  # arrives late
+    assert pairs_of(sync.add_detections(200 * MS, "det200")) == [("img200", "det200", 200 * MS)]
+    assert pairs_of(sync.add_detections(300 * MS, "det300")) == [("img300", "det300", 300 * MS)]
+    assert drops(sync) == {}
+
+
+def test_detections_out_of_order_drop_the_older_image_and_stale_arrivals():
+    sync = StampSynchronizer(slop_s=0.0, queue_size=8)
+    sync.add_image(100 * MS, "img100")
+    sync.add_image(200 * MS, "img200")
+    assert pairs_of(sync.add_detections(200 * MS, "det200")) == [("img200", "det200", 200 * MS)]
+    assert sync.add_detections(100 * MS, "det100") == []  # its image was dropped at the match
+    assert sync.add_image(150 * MS, "img150") == []       # older than the last matched image
+    assert sync.add_image(200 * MS, "dup200") == []       # a duplicate stamp is stale too
+    assert drops(sync) == {"image_unmatched": 1, "detections_stale": 1, "image_stale": 2}
+    assert sync.pending() == (0, 0)
+
+
+def test_queued_items_released_together_when_their_counterparts_arrive():
+    sync = StampSynchronizer(slop_s=0.0, queue_size=8)
+    for t in (1, 2, 3):
+        sync.add_detections(t * MS, f"det{t}")
+    assert sync.pending() == (0, 3)
+    assert [p[2] for p in pairs_of(sync.add_image(2 * MS, "img2"))] == [2 * MS]
+    assert drops(sync) == {"detections_unmatched": 1}
+    assert pairs_of(sync.add_image(3 * MS, "img3")) == [("img3", "det3", 3 * MS)]
+
+
+def test_overflow_drops_the_oldest_stamp():
+    sync = StampSynchronizer(slop_s=0.0, queue_size=3)
+    for t in (1, 2, 3, 4, 5):
+        assert sync.add_image(t * MS, f"img{t}") == []
+    assert sync.pending() == (3, 0) and drops(sync) == {"image_overflow": 2}
+    assert sync.add_detections(1 * MS, "det1") == []  # img1 overflowed away
+    assert pairs_of(sync.add_detections(3 * MS, "det3")) == [("img3", "det3", 3 * MS)]
+    c = sync.counters()
+    assert (c["image_overflow"], c["image_unmatched"], c["detections_unmatched"]) == (2, 0, 1)
+    # a late arrival older than everything queued is the one that overflows
+    for t in (10, 11, 12):
+        sync.add_detections(t * MS, f"det{t}")
+    sync.add_detections(9 * MS, "det9")
+    assert sync.counters()["detections_overflow"] == 1
+    assert sync.pending() == (2, 3)
+    assert pairs_of(sync.add_image(10 * MS, "img10")) == [("img10", "det10", 10 * MS)]  # det9 went, not det10
+
+
+def test_counters_are_snapshots_with_all_reasons_and_reset_forgets():
+    sync = StampSynchronizer(slop_s=0.0, queue_size=2)
+    counters = sync.counters()
+    assert set(counters) == set(SYNC_DROP_REASONS) | {"matched"} and not any(counters.values())
+    counters["matched"] = 99
+    assert sync.counters()["matched"] == 0
+    sync.add_image(5 * MS, "a")
+    sync.add_detections(5 * MS, "b")
+    sync.reset()
+    assert sync.pending() == (0, 0)
+    assert len(sync.add_image(1 * MS, "old")) == 0 and sync.counters()["image_stale"] == 0
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="slop_s"):
+        StampSynchronizer(slop_s=-0.1, queue_size=2)
+    with pytest.raises(ValueError, match="queue_size"):
+        StampSynchronizer(slop_s=0.0, queue_size=0)
+
+
+def test_stamp_to_ns_duck_types_builtin_time():
+    assert stamp_to_ns(SimpleNamespace(sec=3, nanosec=7)) == 3_000_000_007
+
+
+def test_thread_safety_smoke():
+    n = 2000
+    # queues as long as the run: whichever thread runs ahead, every stamp must pair exactly once
+    sync = StampSynchronizer(slop_s=0.0, queue_size=n)
+    matched, lock = [], threading.Lock()
+
+    def feed(add, tag):
+        for t in range(n):
+            got = add(t * MS, f"{tag}{t}")
+            with lock:
+                matched.extend(got)
+
+    threads = [threading.Thread(target=feed, args=(sync.add_image, "img")),
+               threading.Thread(target=feed, args=(sync.add_detections, "det"))]
+    previous = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible to provoke races
+    try:
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=30)
+    finally:
+        sys.setswitchinterval(previous)
+    counters = sync.counters()
+    stamps = [p.stamp_ns for p in matched]
+    assert all(p.image[3:] == p.detections[3:] == str(p.stamp_ns // MS) for p in matched)
+    assert len(stamps) == len(set(stamps)) == counters["matched"]
+    # every image is matched, dropped or still pending: nothing lost, nothing counted twice
+    accounted = counters["matched"] + counters["image_unmatched"] + counters["image_stale"] + \
+        counters["image_overflow"] + sync.pending()[0]
+    assert accounted == n and counters["matched"] == n and sync.pending() == (0, 0)
+
+
+def test_latest_frame_slot_keeps_only_the_newest():
+    slot = LatestFrameSlot()
+    assert slot.take() is None
+    assert slot.put("f1") is False
+    assert slot.put("f2") is True
+    assert slot.take() == "f2" and slot.take() is None
+    assert (slot.dropped, slot.accepted) == (1, 2)
+    slot.put("f3")
+    assert slot.take() == "f3" and slot.dropped == 1
+
+
+def test_latest_frame_slot_wakes_a_waiting_worker_and_closes():
+    slot = LatestFrameSlot()
+    got = []
+    worker = threading.Thread(target=lambda: got.append(slot.take(timeout=5.0)))
+    worker.start()
+    time.sleep(0.05)
+    slot.put("frame")
+    worker.join(timeout=5)
+    assert got == ["frame"]
+    waiter = threading.Thread(target=lambda: got.append(slot.take(timeout=None)))
+    waiter.start()
+    time.sleep(0.05)
+    slot.close()
+    waiter.join(timeout=5)
+    assert not waiter.is_alive() and got == ["frame", None] and slot.closed
+    start = time.monotonic()
+    assert slot.take(timeout=1.0) is None and time.monotonic() - start < 0.5

@@ -1,0 +1,97 @@
+"""The torch Dataset of StarMap training samples: crop, augment, normalise, and build targets.
+
+Each item is one ``SampleRecord`` (one object): the image is read with OpenCV (BGR -> RGB), cropped around
+the record's box with ``starmap_ros.crop`` (square, side ``crop_scale * max(w, h)``, one ``warpAffine``),
+optionally augmented (``training.augment``), normalised exactly as the runtime does
+(``starmap_ros.model_spec.ModelSpec.normalize``) and paired with its targets (``training.targets``).
+Augmentation is deterministic per (seed, epoch, index): call ``set_epoch`` at the start of every epoch.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from starmap_ros.crop import crop_transform_for_box, warp_crop
+from starmap_ros.model_spec import ModelSpec
+from training.records import SampleRecord
+
+from .augment import IDENTITY, AugmentConfig, apply_color, augment_rotation, augment_transform, sample_augmentation
+from .targets import TargetConfig, make_targets
+
+
+def load_rgb(path: Path) -> np.ndarray:
+    """An image file as uint8 RGB (H, W, 3); FileNotFoundError naming the path when it cannot be read."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise FileNotFoundError(f"cannot read image {path} (missing or not an image); check the dataset root")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+class StarMapDataset(Dataset):
+    """Samples of ``records`` whose ``image_path`` is relative to ``root`` (or absolute).
+
+    Items are dicts: image float32 (3, S, S) normalised; target, mask float32 (5, G, G); rotation float32
+    (3, 3) ground truth canonical -> view frame after augmentation; viewpoint_valid bool (False where the
+    record's viewpoint is unannotated: rotation and depth mean nothing there); index int.
+    """
+
+    def __init__(self, records: Sequence[SampleRecord], root: str | Path, target_config: TargetConfig,
+                 augment_config: AugmentConfig | None = None, seed: int = 0) -> None:
+        self.records = list(records)
+        self.root = Path(root)
+        self.target_config = target_config
+        self.augment_config = augment_config
+        self.seed = int(seed)
+        self.epoch = 0
+        self.spec = ModelSpec(input_size=target_config.input_size, output_size=target_config.output_size)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentation stream of an epoch (the same epoch always draws the same augmentations)."""
+        self.epoch = int(epoch)
+
+    def augmentation(self, index: int):
+        """The augmentation of item ``index`` in the current epoch (identity without an AugmentConfig)."""
+        if self.augment_config is None:
+            return IDENTITY
+        rng = np.random.default_rng((self.seed, self.epoch, int(index)))
+        return sample_augmentation(self.augment_config, rng)
+
+    def image_path(self, record: SampleRecord) -> Path:
+        path = Path(record.image_path)
+        return path if path.is_absolute() else self.root / path
+
+    def __getitem__(self, index: int) -> dict:
+        if not 0 <= index < len(self.records):
+            raise IndexError(f"StarMapDataset index {index} out of range 0..{len(self.records) - 1}")
+        record = self.records[index]
+        cfg = self.target_config
+        image = load_rgb(self.image_path(record))
+        aug = self.augmentation(index)
+        base = crop_transform_for_box(record.box, cfg.input_size, cfg.crop_scale, image_shape=image.shape)
+        transform = augment_transform(base, aug)
+        crop = warp_crop(image, transform)
+        if aug.flip:
+            crop = np.ascontiguousarray(crop[:, ::-1])
+        crop = apply_color(crop, aug)
+        arrays = record.arrays()
+        viewpoint_valid = bool(record.extra.get("viewpoint_annotated", True))
+        target, mask = make_targets(arrays["xy"], arrays["visible"], arrays["canonical"], arrays["depth_px"],
+                                    transform, cfg, flip=aug.flip, depth_valid=viewpoint_valid)
+        rotation = augment_rotation(record.rotation(), aug)
+        return {
+            "image": torch.from_numpy(self.spec.normalize(crop[None])[0]),
+            "target": torch.from_numpy(target),
+            "mask": torch.from_numpy(mask),
+            "rotation": torch.from_numpy(rotation.astype(np.float32)),
+            "viewpoint_valid": viewpoint_valid,
+            "index": int(index),
+        }
