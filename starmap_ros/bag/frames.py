@@ -1,0 +1,262 @@
+"""Frames of a bag as the node would see them: input topics, image/detection pairing, per-frame accounting.
+
+Messages are taken in bag (log-time) order and paired with the node's own ``StampSynchronizer`` and
+parameters (``sync_slop``, ``sync_queue_size``), so a bag replayed offline pairs exactly as it would live
+when messages arrive in recorded order. Every image message ends up in ``FrameAccounting``: yielded as a
+``Frame`` (the caller then counts it processed, or skipped for ``no_detections`` / ``decode_error:*``) or
+skipped here, with the reason counted:
+- ``bad_image:<what>``: not deserialisable, or an encoding / geometry the node rejects;
+- ``bad_detections:<what>``: its paired detections could not be read as boxes;
+- ``out_of_order_stamp``: its header stamp is at or before an already paired one (the synchroniser's
+  "image_stale"); bags with stamps that run backwards show up here;
+- ``unpaired``: no detection set matched it (dropped by the synchroniser, or still waiting at the end).
+Images may be sensor_msgs/Image or sensor_msgs/CompressedImage (jpeg/png); detections vision_msgs
+Detection2DArray or a box-table PointCloud2; ``detections_type: none`` (or ``--detections-topic none``)
+treats each whole image as one object.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from starmap_ros.bag.reader import (
+    DETECTION_ARRAY_TYPE,
+    IMAGE_TYPES,
+    BagError,
+    BagReader,
+    select_detections_topic,
+)
+from starmap_ros.detections import Boxes, boxes_from_box_table, boxes_from_detection2d_array
+from starmap_ros.image_codec import ImageConversionError, compressed_image_to_array, image_to_array
+from starmap_ros.result_messages import PinholeCamera
+from starmap_ros.sync import StampSynchronizer, stamp_to_ns
+
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+COMPRESSED_IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """The topics read: image (Image or CompressedImage), detections (None = whole-image mode) and its kind
+    ("vision_msgs", "box_table" or "none"), and camera_info (None = the assumed pinhole)."""
+
+    image_topic: str
+    image_type: str
+    detections_topic: str | None
+    detections_kind: str
+    camera_info_topic: str | None = None
+
+    def topics(self) -> list[str]:
+        return [t for t in (self.image_topic, self.detections_topic, self.camera_info_topic) if t]
+
+
+def choose_inputs(reader: BagReader, settings, image_topic: str | None = None,
+                  detections_topic: str | None = None, camera_info_topic: str | None = None) -> Inputs:
+    """Pick the input topics (flags first, else by type). ``detections_topic`` "none", or the parameter
+    ``detections_type: none``, selects whole-image mode; otherwise the topic's type decides its kind."""
+    image = reader.select_topic(image_topic, IMAGE_TYPES, "image", "--image-topic")
+    whole_image = detections_topic == "none" or (detections_topic is None
+                                                  and settings.detections_type == "none")
+    detections = None if whole_image else select_detections_topic(reader, detections_topic)
+    kind = "none" if detections is None else (
+        "vision_msgs" if reader.topics[detections].msgtype == DETECTION_ARRAY_TYPE else "box_table")
+    camera_info = None
+    if settings.use_camera_info or camera_info_topic:
+        camera_info = reader.select_topic(camera_info_topic, (CAMERA_INFO_TYPE,), "camera info",
+                                          "--camera-info-topic")
+    return Inputs(image, reader.topics[image].msgtype, detections, kind, camera_info)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One paired image. index: position of the image in the bag's image topic; stamp_ns: its header stamp;
+    log_time_ns: its bag time; header: its (rosbags) header; image: RGB uint8 (H, W, 3); boxes: Boxes, or
+    None in whole-image mode; camera: the intrinsics for pose positions."""
+
+    index: int
+    stamp_ns: int
+    log_time_ns: int
+    header: object
+    image: np.ndarray
+    boxes: Boxes | None
+    camera: PinholeCamera
+
+
+@dataclass
+class FrameAccounting:
+    """Where every image message went. ``skipped`` counts by reason; ``examples`` keeps the first message
+    of each reason; ``sync`` the synchroniser's counters; ``read_error`` a storage error that ended
+    reading."""
+
+    images: int = 0
+    processed: int = 0
+    skipped: Counter = field(default_factory=Counter)
+    examples: dict = field(default_factory=dict)
+    detection_messages: int = 0
+    bad_detection_messages: int = 0
+    camera_info_messages: int = 0
+    sync: dict = field(default_factory=dict)
+    read_error: str | None = None
+
+    def skip(self, reason: str, detail: str | None = None) -> None:
+        self.skipped[reason] += 1
+        if detail and reason not in self.examples:
+            self.examples[reason] = detail
+
+    @property
+    def accounted(self) -> bool:
+        """True when processed + skipped equals the image messages read."""
+        return self.processed + sum(self.skipped.values()) == self.images
+
+    def as_dict(self) -> dict:
+        return {"images": self.images, "processed": self.processed,
+                "skipped": dict(sorted(self.skipped.items())), "accounted": self.accounted,
+                "examples": self.examples, "detection_messages": self.detection_messages,
+                "bad_detection_messages": self.bad_detection_messages,
+                "camera_info_messages": self.camera_info_messages, "sync": self.sync,
+                "read_error": self.read_error}
+
+
+def _image_array(message, msgtype: str) -> np.ndarray:
+    if msgtype == COMPRESSED_IMAGE_TYPE:
+        return compressed_image_to_array(message)
+    return image_to_array(message)
+
+
+def _bad_image_reason(error: Exception, message) -> str:
+    text = str(error)
+    if "encoding" in text:
+        return f"bad_image:encoding_{str(getattr(message, 'encoding', '?')).strip() or 'empty'}"
+    if "truncated" in text or "bytes" in text:
+        return "bad_image:short_data"
+    if "decode" in text:
+        return "bad_image:undecodable"
+    return "bad_image:geometry"
+
+
+class _Pairing:
+    """The node's pairing logic over bag messages, turning pairs into Frames (or counted skips)."""
+
+    def __init__(self, inputs: Inputs, settings, accounting: FrameAccounting):
+        self.inputs = inputs
+        self.accounting = accounting
+        self.sync = None if inputs.detections_kind == "none" else \
+            StampSynchronizer(settings.sync_slop, settings.sync_queue_size)
+        self.boxes_from = boxes_from_detection2d_array if inputs.detections_kind == "vision_msgs" \
+            else boxes_from_box_table
+        self.camera: PinholeCamera | None = None
+
+    def on_image(self, index: int, message) -> list:
+        if self.sync is None:
+            return [(index, message, None)]
+        stale = self.sync.counters()["image_stale"]
+        stamp = stamp_to_ns(message.msg.header.stamp)
+        pairs = self.sync.add_image(stamp, (index, message))
+        if self.sync.counters()["image_stale"] > stale:
+            self.accounting.skip("out_of_order_stamp",
+                                 f"image {index} stamp {stamp} is at or before an already paired stamp")
+        return [(i, m, d) for (i, m), d, _ in pairs]
+
+    def on_detections(self, message) -> list:
+        self.accounting.detection_messages += 1
+        if message.msg is None:
+            self.accounting.bad_detection_messages += 1
+            return []
+        pairs = self.sync.add_detections(stamp_to_ns(message.msg.header.stamp), message)
+        return [(i, m, d) for (i, m), d, _ in pairs]
+
+    def on_camera_info(self, message) -> None:
+        self.accounting.camera_info_messages += 1
+        if message.msg is not None:
+            try:
+                self.camera = PinholeCamera.from_camera_info(message.msg)
+            except ValueError as error:
+                self.accounting.examples.setdefault("bad_camera_info", str(error))
+
+    def frame(self, index: int, message, detections) -> Frame | None:
+        try:
+            image = _image_array(message.msg, self.inputs.image_type)
+        except (ImageConversionError, ValueError) as error:
+            self.accounting.skip(_bad_image_reason(error, message.msg), f"image {index}: {error}")
+            return None
+        boxes = None
+        if detections is not None:
+            try:
+                boxes = self.boxes_from(detections.msg)
+            except ValueError as error:
+                self.accounting.skip(f"bad_detections:{type(error).__name__}", f"image {index}: {error}")
+                return None
+        camera = self.camera if self.camera is not None else PinholeCamera.assumed(image.shape)
+        return Frame(index, stamp_to_ns(message.msg.header.stamp), message.log_time_ns, message.msg.header,
+                     image, boxes, camera)
+
+    def finish(self, fed: int) -> None:
+        if self.sync is None:
+            return
+        counters = self.sync.counters()
+        self.accounting.sync = counters
+        unpaired = fed - counters["matched"] - counters["image_stale"]
+        if unpaired > 0:
+            self.accounting.skipped["unpaired"] += unpaired
+            self.accounting.examples.setdefault(
+                "unpaired", f"{unpaired} image(s) without detections within sync_slop (see sync counters)")
+
+
+def _progress(total: int, enabled: bool, description: str):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # tqdm is a dev/train extra; without it the summary still reports progress at the end
+        return None
+    return tqdm(total=total, unit="img", desc=description, leave=False)
+
+
+def iter_frames(reader: BagReader, inputs: Inputs, settings, accounting: FrameAccounting,
+                allow_truncated: bool = False, progress: bool = True):
+    """Yield the paired ``Frame``s of the bag in the order the node would process them.
+
+    A storage error part-way (a truncated file) raises BagError, or with ``allow_truncated`` ends the frames
+    there and records ``accounting.read_error``.
+    """
+    pairing = _Pairing(inputs, settings, accounting)
+    bar = _progress(reader.topics[inputs.image_topic].count, progress, "frames")
+    fed = 0
+    try:
+        messages = reader.messages(inputs.topics())
+        while True:
+            try:
+                message = next(messages, None)
+            except BagError as error:
+                if not allow_truncated:
+                    raise
+                accounting.read_error = str(error)
+                break
+            if message is None:
+                break
+            if message.topic == inputs.camera_info_topic:
+                pairing.on_camera_info(message)
+                continue
+            if message.topic == inputs.detections_topic:
+                ready = pairing.on_detections(message)
+            else:
+                index = accounting.images
+                accounting.images += 1
+                if bar is not None:
+                    bar.update(1)
+                if message.msg is None:
+                    accounting.skip("bad_image:undeserialisable", f"image {index}: {message.error}")
+                    continue
+                fed += 1
+                ready = pairing.on_image(index, message)
+            for index, image_message, detections in ready:
+                frame = pairing.frame(index, image_message, detections)
+                if frame is not None:
+                    yield frame
+    finally:
+        if bar is not None:
+            bar.close()
+    pairing.finish(fed)

@@ -1,0 +1,159 @@
+"""Two processes over DDS: `starmap-bag play` -> the live node -> its outputs equal the offline `run`, byte
+for byte (box-table detections: vision_msgs is not importable in rclpy here)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from rclpy.serialization import deserialize_message
+
+from starmap_ros.bag.reader import BagReader
+from starmap_ros.bag.run import RunOptions, run_bag
+from starmap_ros.ros_env import dds_environment
+from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, tiny_model, write_bag
+
+DOMAIN_ID = 61
+REPO = Path(__file__).resolve().parents[2]
+OUTPUTS = ("/starmap_node/poses", "/starmap_node/keypoints", "/starmap_node/pose")
+
+
+def _params(path: Path, model: Path) -> Path:
+    path.write_text(f"""starmap_node:
+  ros__parameters:
+    model_path: "{model}"
+    threads: 1
+    detections_type: "box_table"
+    class_names: "box"
+""")
+    return path
+
+
+def _offline(out: Path) -> dict[str, list[bytes]]:
+    with BagReader(out / "bag") as reader:
+        raw = {t: [] for t in OUTPUTS}
+        for topic, _, _, data in reader.raw_messages(list(OUTPUTS)):
+            raw[topic].append(bytes(data))
+    return raw
+
+
+def _classes():
+    from geometry_msgs.msg import PoseArray, PoseStamped
+    from sensor_msgs.msg import PointCloud2
+
+    return PoseArray, PointCloud2, PoseStamped
+
+
+class _Listener:
+    """Raw (serialised) subscriptions to the node's outputs in their own rclpy context."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
+        self.node = rclpy.create_node("starmap_bag_test_listener", context=self.context)
+        self.received = {t: [] for t in OUTPUTS}
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        for topic, cls in zip(OUTPUTS, _classes()):
+            self.node.create_subscription(cls, topic, lambda data, t=topic: self.received[t].append(data),
+                                          qos, raw=True)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, done, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+            if done():
+                return True
+        return False
+
+    def close(self):
+        import rclpy
+
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@pytest.mark.slow
+def test_play_to_live_node_equals_offline_run(tmp_path, monkeypatch):
+    model = tiny_model(tmp_path)
+    scenes = make_scenes(6, seed=21)
+    bag = write_bag(tmp_path / "bag", scenes, detections="box_table")
+    params = _params(tmp_path / "params.yaml", model)
+    run_bag(bag, tmp_path / "offline", params, RunOptions(progress=False))
+    offline = _offline(tmp_path / "offline")
+    assert len(offline["/starmap_node/poses"]) == len(scenes)
+
+    env = dds_environment(DOMAIN_ID)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                "FASTDDS_DEFAULT_PROFILES_FILE"):
+        monkeypatch.setenv(key, env[key])
+    listener = _Listener()
+    command = [sys.executable, "-m", "starmap_ros.node", "--ros-args", "--params-file", str(params),
+               "-r", f"image:={IMAGE_TOPIC}", "-r", f"detections:={DETECTIONS_TOPIC}"]
+    node = subprocess.Popen(command, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    play = None
+    try:
+        # the listener must be matched with the node's publishers before the first frame
+        assert listener.spin_until(lambda: listener.node.count_publishers(OUTPUTS[0]) > 0, 60), "node not up"
+        listener.spin_until(lambda: False, 1.0)
+        play = subprocess.run([sys.executable, "-m", "starmap_ros.bag", "play", str(bag), "--rate", "0.5",
+                               "--topic", IMAGE_TOPIC, "--topic", DETECTIONS_TOPIC, "--wait-for", IMAGE_TOPIC,
+                               "--wait-for", DETECTIONS_TOPIC, "--wait-timeout", "30"],
+                              env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert play.returncode == 0, play.stdout + play.stderr
+        assert f"published {2 * len(scenes)} messages" in play.stdout
+        counts = {t: len(v) for t, v in offline.items()}
+        listener.spin_until(lambda: all(len(listener.received[t]) >= counts[t] for t in OUTPUTS), 30)
+    finally:
+        node.send_signal(signal.SIGINT)
+        try:
+            log, _ = node.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            node.kill()
+            log, _ = node.communicate()
+        listener.close()
+    # compared as messages: rmw leaves CDR padding bytes undefined, so equal messages may differ in bytes
+    for topic, cls in zip(OUTPUTS, _classes()):
+        live = [deserialize_message(raw, cls) for raw in listener.received[topic]]
+        want = [deserialize_message(raw, cls) for raw in offline[topic]]
+        assert live == want, f"{topic} differs; node log:\n{log}"
+
+
+def test_play_helpers():
+    from starmap_ros.bag.play import message_class, parse_remap
+
+    assert parse_remap(["/a:=/b", " /c := /d "]) == {"/a": "/b", "/c": "/d"}
+    with pytest.raises(ValueError, match="expected /recorded:=/published"):
+        parse_remap(["/a=/b"])
+    assert message_class("sensor_msgs/msg/Image").__name__ == "Image"
+    assert message_class("vision_msgs/msg/Detection2DArray") is None  # not installable here
+
+
+def test_bag_tools_import_without_torch():
+    script = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'torch' or name.startswith('torch.'):\n"
+        "            raise ImportError('torch blocked')\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import starmap_ros.bag.cli, starmap_ros.bag.run, starmap_ros.bag.tune, starmap_ros.bag.evaluate\n"
+        "import starmap_ros.bag.play, starmap_ros.bag.report, starmap_ros.bag.demo_report\n"
+        "assert 'torch' not in sys.modules\n"
+        "print('ok')\n")
+    result = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr

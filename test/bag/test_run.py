@@ -1,0 +1,184 @@
+"""`starmap-bag run`: same results as the pipeline called directly, mcap = sqlite3, every frame accounted for,
+bad inputs counted or reported clearly."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from starmap_ros.bag import messages
+from starmap_ros.bag.cli import main as cli_main
+from starmap_ros.bag.params import ParamsError
+from starmap_ros.bag.reader import BagReader
+from starmap_ros.bag.run import RunOptions, run_bag
+from starmap_ros.bag.writer import BagWriter
+from starmap_ros.detections import Boxes
+from starmap_ros.inference import StarMapSession
+from starmap_ros.pipeline import StarMapPipeline
+from starmap_ros.result_messages import PinholeCamera, pose_array_message
+from starmap_ros.vision_msgs_types import vision_msgs_typestore
+from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, tiny_model, write_bag
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("run")
+    model = tiny_model(root)
+    scenes = make_scenes(5, seed=3)
+    return root, model, scenes
+
+
+def _run(bag, out, model, params=None, **kwargs):
+    return run_bag(bag, out, params, RunOptions(model=str(model), progress=False, **kwargs))
+
+
+def _records(out):
+    return [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+
+
+def test_results_reproduce_the_pipeline_exactly(setup, tmp_path):
+    root, model, scenes = setup
+    bag = write_bag(tmp_path / "in", scenes)
+    summary = _run(bag, tmp_path / "out", model)
+    assert summary["frames"]["processed"] == len(scenes) and summary["frames"]["accounted"]
+    pipeline = StarMapPipeline(StarMapSession(model, threads=2))
+    records = _records(tmp_path / "out")
+    expected = []
+    for scene in scenes:
+        frame = pipeline.process(scene.image, Boxes(scene.boxes, np.ones(len(scene.boxes)), scene.class_ids))
+        expected += [(scene.stamp_ns, obj) for obj in frame.objects]
+    assert len(records) == len(expected) > 0
+    for record, (stamp, obj) in zip(records, expected):
+        assert record["stamp_ns"] == stamp and record["status"] == obj.status
+        assert record["keypoints"]["xy"] == obj.keypoints_xy.tolist()
+        assert record["keypoints"]["ids"] == obj.keypoint_ids.tolist()
+        if obj.has_estimate:
+            assert record["rotation_optical"] == obj.rotation_optical.tolist()
+            assert record["quaternion"] == obj.quaternion.tolist()
+    # the output bag carries the node's messages for each frame
+    with BagReader(tmp_path / "out" / "bag") as reader:
+        assert reader.topics["/starmap_node/poses"].count == len(scenes)
+        assert reader.topics["/starmap_node/keypoints"].count == len(scenes)
+        first = next(iter(reader.messages(["/starmap_node/poses"])))
+    frame0 = pipeline.process(scenes[0].image, Boxes(scenes[0].boxes, np.ones(2), scenes[0].class_ids))
+    from std_msgs.msg import Header
+
+    want = pose_array_message(frame0, Header(), PinholeCamera.assumed(scenes[0].image.shape))
+    got = [(p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w) for p in first.msg.poses]
+    assert got == [(p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w) for p in want.poses]
+    assert first.msg.header.stamp.sec * 10**9 + first.msg.header.stamp.nanosec == scenes[0].stamp_ns
+
+
+def test_mcap_and_sqlite3_inputs_and_outputs_agree(setup, tmp_path):
+    root, model, scenes = setup
+    a = _run(write_bag(tmp_path / "a", scenes, "mcap"), tmp_path / "ra", model)
+    b = _run(write_bag(tmp_path / "b", scenes, "sqlite3"), tmp_path / "rb", model, storage="sqlite3")
+    assert _records(tmp_path / "ra") == _records(tmp_path / "rb")
+    assert a["output"]["topics"] == b["output"]["topics"]
+    with BagReader(tmp_path / "rb" / "bag") as reader:
+        assert reader.storage_ids == ["sqlite3"]
+
+
+def test_box_table_and_compressed_images_give_the_same_estimates(setup, tmp_path):
+    root, model, scenes = setup
+    base = _run(write_bag(tmp_path / "v", scenes), tmp_path / "rv", model)
+    params = tmp_path / "p.yaml"
+    params.write_text('starmap_node:\n  ros__parameters:\n    class_names: "box"\n')
+    table = _run(write_bag(tmp_path / "t", scenes, detections="box_table", image_kind="png"), tmp_path / "rt",
+                 model, params)
+    assert table["inputs"]["detections_kind"] == "box_table"
+    assert table["inputs"]["image_type"] == "sensor_msgs/msg/CompressedImage"
+    strip = [{k: v for k, v in r.items() if k != "class_id"} for r in _records(tmp_path / "rv")]
+    assert strip == [{k: v for k, v in r.items() if k != "class_id"} for r in _records(tmp_path / "rt")]
+    assert base["objects"] == table["objects"]
+
+
+def test_out_of_order_and_unpaired_frames_are_counted(setup, tmp_path):
+    root, model, scenes = setup
+    # image 3 carries the stamp of image 1: the synchroniser has paired past it already
+    order = [0, 1, 2, 1, 4]
+    summary = _run(write_bag(tmp_path / "o", scenes, stamp_order=order), tmp_path / "ro", model)
+    frames = summary["frames"]
+    assert frames["skipped"].get("out_of_order_stamp") == 1
+    assert frames["accounted"] and frames["images"] == 5
+    # whole-image mode pairs nothing and processes every image
+    whole = _run(write_bag(tmp_path / "w", scenes), tmp_path / "rw", model, detections_topic="none")
+    assert whole["inputs"]["detections_topic"] is None and whole["frames"]["processed"] == 5
+    assert whole["objects"]["total"] == 5
+
+
+def _bag_with_problems(path, scenes):
+    """Frames: 0 fine, 1 16-bit image, 2 empty detections, 3 no detections message, 4 fine."""
+    ts = vision_msgs_typestore()
+    with BagWriter(path, ts, "mcap") as writer:
+        writer.add_topic(IMAGE_TOPIC, "sensor_msgs/msg/Image")
+        writer.add_topic(DETECTIONS_TOPIC, "vision_msgs/msg/Detection2DArray")
+        for i, scene in enumerate(scenes):
+            hdr = messages.header(ts, scene.stamp_ns)
+            image = messages.image(ts, scene.image, hdr)
+            if i == 1:
+                image = ts.types["sensor_msgs/msg/Image"](header=hdr, height=4, width=4, encoding="16UC1",
+                                                          is_bigendian=0, step=8, data=np.zeros(32, np.uint8))
+            writer.write(IMAGE_TOPIC, scene.stamp_ns, image)
+            if i != 3:
+                boxes = scene.boxes if i != 2 else np.zeros((0, 4))
+                writer.write(DETECTIONS_TOPIC, scene.stamp_ns + 1,
+                             messages.detection_array(ts, hdr, boxes, scene.class_ids[:len(boxes)]))
+    return path
+
+
+def test_bad_images_empty_and_missing_detections_are_counted(setup, tmp_path):
+    root, model, scenes = setup
+    summary = _run(_bag_with_problems(tmp_path / "bad", scenes), tmp_path / "r", model)
+    frames = summary["frames"]
+    assert frames["skipped"] == {"bad_image:encoding_16UC1": 1, "no_detections": 1, "unpaired": 1}
+    assert frames["processed"] == 2 and frames["accounted"]
+    assert "16UC1" in frames["examples"]["bad_image:encoding_16UC1"]
+    # as in the node, the empty frame still gets (empty) keypoints and poses
+    assert summary["output"]["topics"]["/starmap_node/poses"] == 3
+
+
+def test_truncated_bag_is_a_clear_error(setup, tmp_path, capsys):
+    root, model, scenes = setup
+    bag = write_bag(tmp_path / "in", scenes)
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[:int(mcap.stat().st_size * 0.7)])
+    status = cli_main(["run", str(bag), "--out", str(tmp_path / "r1"), "--model", str(model), "--quiet"])
+    assert status == 2 and not (tmp_path / "r1").exists() and not (tmp_path / "r1.partial").exists()
+    assert "truncated or damaged" in capsys.readouterr().err
+
+
+def test_bag_damaged_part_way_errors_or_runs_up_to_the_damage(setup, tmp_path):
+    root, model, scenes = setup
+    bag = write_bag(tmp_path / "in", make_scenes(12, seed=5), storage="sqlite3")
+    db = next(bag.glob("*.db3"))
+    data = bytearray(db.read_bytes())
+    data[int(len(data) * 0.30):int(len(data) * 0.31)] = bytes(int(len(data) * 0.31) - int(len(data) * 0.30))
+    db.write_bytes(bytes(data))
+    assert cli_main(["run", str(db), "--out", str(tmp_path / "r1"), "--model", str(model), "--quiet"]) == 2
+    assert not (tmp_path / "r1").exists()
+    summary = _run(db, tmp_path / "r2", model, allow_truncated=True)
+    assert "truncated or corrupt" in summary["frames"]["read_error"]
+    assert 0 < summary["frames"]["images"] < 12 and summary["frames"]["accounted"]
+
+
+def test_cli_errors_are_one_clear_line(setup, tmp_path, capsys):
+    root, model, scenes = setup
+    missing = tmp_path / "missing"
+    assert cli_main(["run", str(missing), "--out", str(tmp_path / "o"), "--model", str(model)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    bag = write_bag(tmp_path / "in", scenes[:2], ground_truth=False)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("starmap_node:\n  ros__parameters:\n    peak_treshold: 0.1\n")
+    assert cli_main(["run", str(bag), "--out", str(tmp_path / "o"), "--params", str(bad),
+                     "--model", str(model)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown parameter(s) ['peak_treshold']" in err and "Traceback" not in err
+    with pytest.raises(ParamsError, match="outside"):
+        bad.write_text("starmap_node:\n  ros__parameters:\n    peak_threshold: 3.0\n")
+        _run(bag, tmp_path / "o", model, bad)
+    assert cli_main(["run", str(bag), "--out", str(tmp_path / "o"), "--model", str(model), "--quiet"]) == 0
+    assert cli_main(["run", str(bag), "--out", str(tmp_path / "o"), "--model", str(model)]) == 2
+    assert "exists already" in capsys.readouterr().err

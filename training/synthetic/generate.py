@@ -1,0 +1,264 @@
+"""Generate the synthetic dataset once into a cache folder; reruns with the same arguments reuse it.
+
+    python -m training.synthetic.generate --out data/synthetic/default --train 20000 --val 500 \\
+        --test 1000 --novel 1000 --size 256 --seed 0 --workers 2
+
+Layout under ``--out``: ``images/<split>/<index>.png`` (or .jpg), one JSON-lines annotation file per split
+(``train.jsonl``, ``val.jsonl``, ``test.jsonl``, ``novel.jsonl``; ``training.records`` format, image paths
+relative to the cache root), ``templates.json`` (per-category mean keypoints, ``starmap_ros.keypoint_ids``
+format) and ``manifest.json`` (the generation config, counts and summary figures), written last: a folder
+without a manifest is an interrupted run and is regenerated.
+
+Splits: train / val / test cycle through the seen categories, ``novel`` through ``NOVEL_CATEGORIES`` (held
+out entirely). Every sample has its own random generator seeded by (seed, split, index), so the output is
+byte-identical for the same arguments whatever the number of workers. Workers are processes that are
+recycled every ``RECYCLE_SAMPLES`` samples, because pybullet keeps memory for every shape it has created.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+import os
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from training.records import SPLITS, SampleRecord, write_records
+from training.synthetic.categories import NOVEL_CATEGORIES, SEEN_CATEGORIES
+from training.synthetic.scene import generate_sample
+from training.synthetic.templates import DEFAULT_INSTANCES, compute_templates, write_templates
+
+GENERATOR_VERSION = 1  # bump when the output for the same arguments changes
+RECYCLE_SAMPLES = 200
+IMAGE_FORMATS = ("png", "jpg")
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """What to generate: samples per split, image side in pixels, seed, image format, template instances."""
+
+    train: int = 20000
+    val: int = 500
+    test: int = 1000
+    novel: int = 1000
+    size: int = 256
+    seed: int = 0
+    image_format: str = "png"
+    template_instances: int = DEFAULT_INSTANCES
+
+    def __post_init__(self) -> None:
+        bad = {s: n for s, n in self.counts().items() if n < 0}
+        if bad:
+            raise ValueError(f"sample counts must be >= 0, got {bad}")
+        if self.size < 16:
+            raise ValueError(f"--size must be >= 16 pixels, got {self.size}")
+        if self.image_format not in IMAGE_FORMATS:
+            raise ValueError(f"--format must be one of {IMAGE_FORMATS}, got {self.image_format!r}")
+        if self.seed < 0 or self.template_instances < 1:
+            raise ValueError("--seed must be >= 0 and --template-instances >= 1")
+
+    def counts(self) -> dict[str, int]:
+        return {"train": self.train, "val": self.val, "test": self.test, "novel": self.novel}
+
+    def to_json(self) -> dict:
+        """The config as stored in the manifest (with the generator version and the category split)."""
+        return {**asdict(self), "version": GENERATOR_VERSION, "seen_categories": list(SEEN_CATEGORIES),
+                "novel_categories": list(NOVEL_CATEGORIES)}
+
+
+def split_categories(split: str) -> tuple[str, ...]:
+    """The categories a split draws from: the novel ones for "novel", the seen ones otherwise."""
+    if split not in SPLITS:
+        raise ValueError(f"split {split!r} not in {SPLITS}")
+    return NOVEL_CATEGORIES if split == "novel" else SEEN_CATEGORIES
+
+
+def sample_rng(seed: int, split: str, index: int) -> np.random.Generator:
+    """The random generator of sample ``index`` of ``split``: independent of chunking and workers."""
+    return np.random.default_rng(np.random.SeedSequence([seed, SPLITS.index(split), index]))
+
+
+def image_path(split: str, index: int, image_format: str) -> str:
+    """The image's path relative to the cache root."""
+    return f"images/{split}/{index:06d}.{image_format}"
+
+
+def render_sample(config: GenerateConfig, split: str, index: int) -> tuple[np.ndarray, SampleRecord]:
+    """Sample ``index`` of ``split``: RGB image (size, size, 3) uint8 and its complete record."""
+    categories = split_categories(split)
+    category = categories[index % len(categories)]
+    image, record = generate_sample(category, sample_rng(config.seed, split, index), config.size)
+    return image, replace(record, image_path=image_path(split, index, config.image_format), split=split)
+
+
+def write_image(path: Path, image: np.ndarray) -> None:
+    params = [cv2.IMWRITE_JPEG_QUALITY, 95] if path.suffix == ".jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 1]
+    if not cv2.imwrite(str(path), np.ascontiguousarray(image[:, :, ::-1]), params):
+        raise OSError(f"could not write image {path}")
+
+
+def _render_chunk(task) -> tuple[str, int, list[SampleRecord]]:
+    """Worker: render samples [start, stop) of a split, write their images, return their records."""
+    config, out, split, start, stop = task
+    records = []
+    for index in range(start, stop):
+        image, record = render_sample(config, split, index)
+        write_image(Path(out) / record.image_path, image)
+        records.append(record)
+    return split, start, records
+
+
+def _summary(records: list[SampleRecord]) -> dict:
+    """Deterministic figures of a split: per-category counts, keypoint counts, visibility, flags."""
+    if not records:
+        return {"samples": 0}
+    counts = [r.num_keypoints for r in records]
+    per_category: dict[str, int] = {}
+    for r in records:
+        per_category[r.category] = per_category.get(r.category, 0) + 1
+    return {
+        "samples": len(records), "per_category": dict(sorted(per_category.items())),
+        "keypoints_min": min(counts), "keypoints_max": max(counts),
+        "visible_fraction": round(sum(sum(r.visible) for r in records) / max(sum(counts), 1), 4),
+        "truncated_fraction": round(sum(r.truncated for r in records) / len(records), 4),
+        "occluded_fraction": round(sum(r.occluded for r in records) / len(records), 4),
+    }
+
+
+def load_manifest(out) -> dict | None:
+    """The cache's manifest, or None when there is none (no cache or an interrupted run)."""
+    path = Path(out) / "manifest.json"
+    if not path.exists():
+        return None
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path} is not valid JSON ({exc}); delete it or pass --overwrite") from exc
+
+
+def _cache_is_complete(out: Path, manifest: dict) -> bool:
+    for split, n in manifest["config_counts"].items():
+        path = out / f"{split}.jsonl"
+        if not path.exists() or sum(1 for line in path.open(encoding="utf-8") if line.strip()) != n:
+            return False
+    return (out / "templates.json").exists()
+
+
+def _clear(out: Path) -> None:
+    """Remove this generator's outputs (and nothing else) from ``out``."""
+    shutil.rmtree(out / "images", ignore_errors=True)
+    for name in [f"{s}.jsonl" for s in SPLITS] + ["templates.json", "manifest.json"]:
+        (out / name).unlink(missing_ok=True)
+
+
+def _tasks(config: GenerateConfig, out: Path, chunk: int) -> list[tuple]:
+    return [(config, str(out), split, start, min(start + chunk, n))
+            for split, n in config.counts().items() for start in range(0, n, chunk)]
+
+
+def _run_tasks(tasks: list[tuple], workers: int, chunk: int, progress: bool) -> list[tuple]:
+    total = sum(t[4] - t[3] for t in tasks)
+    bar = tqdm(total=total, unit="img", desc="synthetic", disable=not progress)
+    results = []
+    if workers == 0:  # in this process (debugging, tests)
+        for task in tasks:
+            results.append(_render_chunk(task))
+            bar.update(task[4] - task[3])
+    else:
+        recycle = max(1, RECYCLE_SAMPLES // chunk)
+        with multiprocessing.get_context().Pool(workers, maxtasksperchild=recycle) as pool:
+            for result in pool.imap_unordered(_render_chunk, tasks):
+                results.append(result)
+                bar.update(len(result[2]))
+    bar.close()
+    return results
+
+
+def generate_dataset(out, config: GenerateConfig, workers: int = 2, chunk: int = 25, overwrite: bool = False,
+                     progress: bool = True) -> dict:
+    """Generate (or reuse) the cache at ``out``; returns its manifest.
+
+    A complete cache made with the same config is reused; one made with another config raises ValueError
+    unless ``overwrite`` (then it is regenerated); an interrupted one is regenerated.
+    """
+    out = Path(out)
+    if workers < 0 or chunk < 1:
+        raise ValueError(f"workers must be >= 0 and chunk >= 1, got {workers}, {chunk}")
+    manifest = load_manifest(out)
+    if manifest is not None and not overwrite:
+        stored, wanted = manifest.get("config", {}), config.to_json()
+        if stored != wanted:
+            diff = {k: (stored.get(k), wanted.get(k)) for k in sorted(set(stored) | set(wanted))
+                    if stored.get(k) != wanted.get(k)}
+            raise ValueError(f"{out} holds a cache made with other arguments (stored, requested): {diff}; "
+                             "pass --overwrite to regenerate it, or choose another --out")
+        if _cache_is_complete(out, manifest):
+            return manifest
+    _clear(out)
+    for split in SPLITS:
+        (out / "images" / split).mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    results = _run_tasks(_tasks(config, out, chunk), workers, chunk, progress)
+    elapsed = time.perf_counter() - started
+    by_split: dict[str, list[SampleRecord]] = {split: [] for split in SPLITS}
+    for split, _start, records in sorted(results, key=lambda r: (SPLITS.index(r[0]), r[1])):
+        by_split[split].extend(records)
+    for split, records in by_split.items():
+        write_records(str(out / f"{split}.jsonl"), records)
+    write_templates(out / "templates.json", compute_templates(config.template_instances, config.seed))
+    manifest = {"config": config.to_json(), "config_counts": config.counts(),
+                "splits": {split: _summary(records) for split, records in by_split.items()}}
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
+    total = sum(config.counts().values())
+    if progress and total:
+        print(f"generated {total} samples in {elapsed:.1f} s ({total / elapsed:.1f} images/s, "
+              f"{workers} workers) into {out}", file=sys.stderr)
+    return manifest
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", default="data/synthetic/default", help="cache folder (created if missing)")
+    for split, default in (("train", 20000), ("val", 500), ("test", 1000), ("novel", 1000)):
+        parser.add_argument(f"--{split}", type=int, default=default, help=f"number of {split} samples")
+    parser.add_argument("--size", type=int, default=256, help="image width and height in pixels")
+    parser.add_argument("--seed", type=int, default=0, help="random seed; same seed, same bytes")
+    parser.add_argument("--workers", type=int, default=2, help="worker processes (0 = in this process)")
+    parser.add_argument("--format", dest="image_format", choices=IMAGE_FORMATS, default="png",
+                        help="image file format (jpg is written at quality 95)")
+    parser.add_argument("--template-instances", type=int, default=DEFAULT_INSTANCES,
+                        help="instances per category averaged into templates.json")
+    parser.add_argument("--chunk", type=int, default=25, help="samples per worker task")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="regenerate even if --out holds a cache made with other arguments")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        config = GenerateConfig(args.train, args.val, args.test, args.novel, args.size, args.seed,
+                                args.image_format, args.template_instances)
+        manifest = generate_dataset(args.out, config, args.workers, args.chunk, args.overwrite,
+                                    progress=not args.quiet)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        counts = {s: v["samples"] for s, v in manifest["splits"].items()}
+        print(f"cache {os.path.abspath(args.out)}: {counts}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
