@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: venv test test-long lint samples clean
+.PHONY: venv test test-long lint samples demo clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,16 @@ test-long: venv
 samples: venv
 	$(PY) -m training.synthetic.generate --out data/synthetic/samples --train 48 --val 0 --test 0 --novel 0 --seed 7
 	$(PY) -m training.contact_sheet --cache data/synthetic/samples --out docs/samples.png --n 24
+
+## make demo: generate the demo bag, run the shipped model over it, evaluate, tune the threshold, write a report.
+DEMO := data/demo
+demo: venv
+	$(PY) -m training.demo_bag --out $(DEMO)/demo_bag --storage mcap --seconds 5 --rate 10 --seed 0 --overwrite
+	$(VENV)/bin/starmap-bag run $(DEMO)/demo_bag --out $(DEMO)/run --params config/starmap.yaml --overwrite
+	$(VENV)/bin/starmap-bag eval $(DEMO)/run --gt $(DEMO)/demo_bag
+	$(VENV)/bin/starmap-bag tune $(DEMO)/demo_bag --gt $(DEMO)/demo_bag --param peak_threshold=0.01:0.5:0.01 \
+		--metric acc_pi6 --params config/starmap.yaml --out $(DEMO)/tune --overwrite
+	$(PY) -m starmap_ros.bag.demo_report --bag $(DEMO)/demo_bag --run $(DEMO)/run --tune $(DEMO)/tune --out reports/demo
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache

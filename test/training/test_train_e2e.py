@@ -1,0 +1,162 @@
+"""End to end on a tiny fake cache: train a few steps per stage, checkpoints, resume, export, evaluate.
+
+``make_fake_cache`` writes what the synthetic generator writes (``<split>.jsonl`` SampleRecords, images,
+``templates.json``): coloured dots at the projected corners of a box, simple enough for the real
+``StarMapDataset`` to read and a tiny model to start learning in a few steps. The other training tests reuse it.
+"""
+
+import csv
+import json
+import os
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from training.checkpoint import load_checkpoint, model_from_checkpoint
+from training.engine import NonFiniteLossError, Precision, Progress, train_step
+from training.evaluate import main as evaluate_main
+from training.export import main as export_main
+from training.hourglass import StackedHourglass
+from training.losses import LossConfig
+from training.presets import get_preset
+from training.records import SampleRecord, Viewpoint, write_records
+from training.train import main as train_main
+
+CORNERS = np.array([[x, y, z] for x in (-0.4, 0.4) for y in (-0.3, 0.3) for z in (-0.25, 0.25)])
+NAMES = tuple(f"corner_{i}" for i in range(len(CORNERS)))
+COLOURS = [(255, 0, 0), (0, 255, 0), (0, 0, 255), (255, 255, 0), (255, 0, 255), (0, 255, 255),
+           (255, 128, 0), (128, 0, 255)]
+
+
+def _record(split: str, index: int, rng: np.random.Generator, size: int, root: str, category: str) -> SampleRecord:
+    viewpoint = Viewpoint(float(rng.uniform(-np.pi, np.pi)), float(rng.uniform(-0.2, 0.6)),
+                          float(rng.uniform(-0.2, 0.2)), distance=5.0, focal=float(size))
+    view = CORNERS @ viewpoint.rotation().T  # view frame: x right, y up, z toward the camera
+    scale = 0.45 * size
+    centre = np.array([size / 2.0, size / 2.0])
+    xy = centre + scale * np.stack([view[:, 0], -view[:, 1]], axis=1)
+    image = np.full((size, size, 3), 90, np.uint8)
+    for k in np.argsort(view[:, 2]):  # far to near, so near dots cover far ones
+        cv2.circle(image, (int(round(xy[k, 0])), int(round(xy[k, 1]))), max(2, size // 24), COLOURS[k], -1)
+    path = f"images/{split}_{index:04d}.png"
+    cv2.imwrite(os.path.join(root, path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    box = (float(xy[:, 0].min() - 3), float(xy[:, 1].min() - 3), float(xy[:, 0].max() + 3), float(xy[:, 1].max() + 3))
+    return SampleRecord(
+        image_path=path, image_size=(size, size), category=category, instance=f"{category}_0", box=box,
+        viewpoint=viewpoint, intrinsics=((size, 0.0, size / 2), (0.0, size, size / 2), (0.0, 0.0, 1.0)),
+        keypoint_names=NAMES, keypoints_2d=tuple(map(tuple, xy.tolist())), visible=(True,) * len(NAMES),
+        keypoints_3d=tuple(map(tuple, CORNERS.tolist())), keypoint_depth_px=tuple((scale * view[:, 2]).tolist()),
+        split=split)
+
+
+def make_fake_cache(root: str, counts: dict[str, int], size: int = 96, seed: int = 0) -> str:
+    """Write ``counts`` (split -> number of records) into ``root``; the novel split uses another category."""
+    os.makedirs(os.path.join(root, "images"), exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for split, n in counts.items():
+        category = "crate" if split == "novel" else "box"
+        write_records(os.path.join(root, f"{split}.jsonl"), [_record(split, i, rng, size, root, category)
+                                                            for i in range(n)])
+    templates = {"categories": {c: {"names": list(NAMES), "points": CORNERS.tolist()} for c in ("box", "crate")}}
+    with open(os.path.join(root, "templates.json"), "w", encoding="utf-8") as f:
+        json.dump(templates, f)
+    return root
+
+
+def _train_args(cache: str, out: str, steps: str = "3,3,6", *extra: str) -> list[str]:
+    return ["--data", cache, "--out", out, "--preset", "tiny", "--stage-steps", steps, "--batch-size", "4",
+            "--workers", "0", "--val-every", "6", "--val-samples", "8", "--log-every", "2", "--no-progress",
+            *extra]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> str:
+    root = str(tmp_path_factory.mktemp("cache"))
+    return make_fake_cache(root, {"train": 24, "val": 8, "test": 8, "novel": 4})
+
+
+def test_train_export_evaluate(cache, tmp_path):
+    run = str(tmp_path / "run")
+    summary = train_main(_train_args(cache, run))
+    assert summary["progress"]["step"] == 12 and summary["progress"]["stage"] == 3
+    for name in ("config.json", "train_log.csv", "val_log.csv", "last.pt", "stage1.pt", "stage2.pt", "stage3.pt",
+                 "summary.json"):
+        assert os.path.isfile(os.path.join(run, name)), name
+    with open(os.path.join(run, "train_log.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in rows] == [2, 4, 6, 8, 10, 12]
+    assert [int(r["stage"]) for r in rows] == [1, 2, 2, 3, 3, 3]
+    assert all(float(r["total"]) > 0 and np.isfinite(float(r["total"])) for r in rows)
+    # Stage 1's total is the starmap term alone; stage 3 adds canview and depth.
+    assert float(rows[0]["total"]) == pytest.approx(float(rows[0]["starmap"]), rel=1e-4)
+    last = rows[-1]
+    assert float(last["total"]) == pytest.approx(sum(float(last[k]) for k in ("starmap", "canview", "depth")),
+                                                 rel=1e-3)
+
+    model_path = str(tmp_path / "model.onnx")
+    export_main(["--checkpoint", os.path.join(run, "last.pt"), "--out", model_path])
+    report_dir = str(tmp_path / "report")
+    report = evaluate_main(["--model", model_path, "--data", cache, "--out", report_dir, "--no-progress",
+                            "--latency-runs", "3", "--flip-test"])
+    for name in ("report.md", "report.json", "objects.jsonl", "rotation_test.png", "rotation_novel.png"):
+        assert os.path.getsize(os.path.join(report_dir, name)) > 0, name
+    test = report["splits"]["test"]
+    assert test["n"] == 8 and report["splits"]["novel"]["categories"] == ["crate"]
+    overall = test["rotation"]["predicted/depth"]["overall"]
+    assert 0.0 <= overall["acc_pi6"] <= 1.0 and 0.0 <= overall["med_err_deg"] <= 180.0
+    assert 0.0 <= test["pck"]["oracle"]["mean"] <= 1.0
+    # All channels from ground truth: the conventions of targets, decode and solver agree (grid 16 here).
+    assert test["rotation"]["gt_all/depth"]["overall"]["med_err_deg"] < 8.0
+    with open(os.path.join(report_dir, "report.md")) as f:
+        text = f.read()
+    assert "Table 1" in text and "Table 2" in text and "Table 4" in text and "novel categories" in text
+
+
+def test_checkpoint_round_trip_and_resume(cache, tmp_path):
+    run = str(tmp_path / "run")
+    train_main(_train_args(cache, run, "2,2,2"))
+    checkpoint = torch.load(os.path.join(run, "stage2.pt"), weights_only=True)
+    assert checkpoint["progress"]["step"] == 4 and checkpoint["progress"]["stage"] == 2
+    assert checkpoint["model_config"] == get_preset("tiny").to_dict()
+    assert checkpoint["train_config"]["data"] == cache
+    model = model_from_checkpoint(load_checkpoint(os.path.join(run, "stage2.pt")))
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, checkpoint["model"][key])
+    summary = train_main(_train_args(cache, run, "2,2,5", "--resume", os.path.join(run, "stage2.pt")))
+    assert summary["progress"]["step"] == 9 and summary["progress"]["stage_step"] == 5
+    with open(os.path.join(run, "train_log.csv")) as f:
+        steps = [int(r["step"]) for r in csv.DictReader(f)]
+    assert steps == [2, 4, 6, 8]  # rows after the resumed step were rewritten, not duplicated
+    with pytest.raises(ValueError, match="preset"):
+        train_main(["--data", cache, "--out", run, "--preset", "cpu_small", "--stage-steps", "1,1,1",
+                    "--workers", "0", "--batch-size", "4", "--resume", os.path.join(run, "last.pt")])
+
+
+def test_time_budget_runs_all_stages(cache, tmp_path):
+    summary = train_main(["--data", cache, "--out", str(tmp_path), "--preset", "tiny", "--time-budget-minutes",
+                          "0.01", "--stage-fractions", "1,1,2", "--batch-size", "4", "--workers", "0",
+                          "--val-every", "0", "--val-samples", "4", "--no-progress"])
+    assert summary["progress"]["stage"] == 3 and summary["progress"]["step"] >= 3
+    assert summary["wall_time_s"] < 30
+
+
+def test_non_finite_loss_stops_with_step_and_term():
+    model = StackedHourglass(get_preset("tiny"))
+    optimizer = torch.optim.RMSprop(model.parameters(), lr=2.5e-4)
+    g = 16
+    batch = {"image": torch.full((2, 3, 64, 64), float("nan")), "target": torch.zeros(2, 5, g, g),
+             "mask": torch.ones(2, 5, g, g)}
+    progress = Progress(step=41, stage=2)
+    with pytest.raises(NonFiniteLossError, match=r"step 41 \(stage 2\).*starmap=nan"):
+        train_step(model, batch, optimizer, 2, LossConfig(), Precision(torch.device("cpu")), progress)
+
+
+def test_bad_arguments_are_clear(cache, tmp_path):
+    with pytest.raises(SystemExit):
+        train_main(["--data", cache, "--out", str(tmp_path), "--stage-steps", "1,2"])
+    with pytest.raises(ValueError, match="no train.jsonl"):
+        train_main(["--data", str(tmp_path), "--out", str(tmp_path), "--stage-steps", "1,1,1", "--workers", "0"])
+    with pytest.raises(ValueError, match="does not exist"):
+        load_checkpoint(str(tmp_path / "missing.pt"))

@@ -1,0 +1,82 @@
+"""Training checkpoints as plain dicts of tensors and JSON-able values, loadable with ``weights_only=True``.
+
+Layout (``FORMAT`` = "starmap_ros.checkpoint/1"):
+
+- ``model``: the ``StackedHourglass`` state dict (never a DDP wrapper's: no ``module.`` prefix);
+- ``optimizer``: the optimiser state dict, or None;
+- ``model_config``, ``loss_config``, ``train_config``: plain dicts (``train_config`` holds the CLI arguments,
+  including ``data``, the synthetic cache the model was trained on);
+- ``progress``: dict(step, stage, stage_step, stage_elapsed_s, epoch, elapsed_s) so a resumed run continues
+  where it stopped; ``metrics``: the last validation figures, or {}.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import torch
+from torch import nn
+
+from training.hourglass import StackedHourglass
+from training.presets import ModelConfig
+
+FORMAT = "starmap_ros.checkpoint/1"
+REQUIRED_KEYS = ("format", "model", "model_config", "progress")
+
+
+def unwrap(model: nn.Module) -> nn.Module:
+    """The bare model inside a DistributedDataParallel / DataParallel wrapper (or the model itself)."""
+    return model.module if hasattr(model, "module") else model
+
+
+def make_checkpoint(
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer | None,
+    progress: dict[str, Any],
+    train_config: dict[str, Any] | None = None,
+    loss_config: dict[str, Any] | None = None,
+    metrics: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    bare = unwrap(model)
+    if not isinstance(bare, StackedHourglass):
+        raise TypeError(f"make_checkpoint: expected a StackedHourglass, got {type(bare).__name__}")
+    return {
+        "format": FORMAT,
+        "model": {k: v.detach().cpu() for k, v in bare.state_dict().items()},
+        "optimizer": optimizer.state_dict() if optimizer is not None else None,
+        "model_config": bare.config.to_dict(),
+        "loss_config": dict(loss_config or {}),
+        "train_config": dict(train_config or {}),
+        "progress": dict(progress),
+        "metrics": dict(metrics or {}),
+    }
+
+
+def save_checkpoint(path: str, checkpoint: dict[str, Any]) -> None:
+    """Write atomically (temporary file + rename) so a crash never leaves a truncated checkpoint."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp"
+    torch.save(checkpoint, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load with ``weights_only=True``; a missing file or a foreign format raises ValueError."""
+    if not os.path.isfile(path):
+        raise ValueError(f"checkpoint {path!r} does not exist; pass a .pt file written by training.train")
+    try:
+        checkpoint = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises several types for corrupt or unsafe pickles
+        raise ValueError(f"checkpoint {path!r} could not be loaded with weights_only=True: {exc}") from exc
+    missing = [k for k in REQUIRED_KEYS if not isinstance(checkpoint, dict) or k not in checkpoint]
+    if missing or checkpoint.get("format") != FORMAT:
+        raise ValueError(f"{path!r} is not a {FORMAT} checkpoint (missing {missing or 'format tag'})")
+    return checkpoint
+
+
+def model_from_checkpoint(checkpoint: dict[str, Any]) -> StackedHourglass:
+    """A ``StackedHourglass`` built from the checkpoint's config, with its weights, in eval mode."""
+    model = StackedHourglass(ModelConfig.from_dict(checkpoint["model_config"]))
+    model.load_state_dict(checkpoint["model"])
+    return model.eval()
