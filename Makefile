@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: venv test test-long lint samples demo clean
+.PHONY: venv test test-long lint samples demo soak clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -40,6 +40,11 @@ demo: venv
 	$(VENV)/bin/starmap-bag tune $(DEMO)/demo_bag --gt $(DEMO)/demo_bag --param peak_threshold=0.01:0.5:0.01 \
 		--metric acc_pi6 --params config/starmap.yaml --out $(DEMO)/tune --overwrite
 	$(PY) -m starmap_ros.bag.demo_report --bag $(DEMO)/demo_bag --run $(DEMO)/run --tune $(DEMO)/tune --out reports/demo
+
+## make soak: drive the real node over DDS with 640x480 images at 30 Hz, 5 boxes each; report in reports/soak/.
+SOAK_SECONDS ?= 60
+soak: venv
+	$(PY) -m starmap_ros.tools.soak --seconds $(SOAK_SECONDS) --out reports/soak
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache

@@ -9,6 +9,12 @@ they reach the node cannot be seen or counted here.
 
 Level: ERROR when an error happened during the period; WARN when images arrived but no frame was published,
 or frames/boxes were dropped during the period; OK otherwise.
+
+Nothing is lost without a count: every received image is published as a frame, dropped for one of
+``IMAGE_DROP_REASONS``, or still pending (queued for a partner, waiting for or in inference), so
+received_images_total = frames_total + those drops + pending_images (exact whenever the node is idle; a frame
+being published may be counted in two places for an instant). The other drop reasons count boxes
+("box_*"), detection sets ("sync_detections_*", "detections_*") or camera_info messages.
 """
 
 from __future__ import annotations
@@ -19,6 +25,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 INPUT_COUNTERS = ("images", "detections", "camera_info")
+#: Drop reasons that each stand for one received image (see the module docstring).
+IMAGE_DROP_REASONS = ("frame_replaced", "bad_image", "bad_detections", "frame_failed", "image_zero_stamp",
+                      "image_future_stamp", "sync_image_overflow", "sync_image_unmatched", "sync_image_stale",
+                      "sync_image_reset")
 
 
 @dataclass
@@ -48,6 +58,7 @@ class NodeStats:
         self._totals = _Period()
         self._last_error = ""
         self._last_error_age_start: float | None = None
+        self._last_warning = ""
 
     def received(self, kind: str) -> None:
         """Count one incoming message of ``kind`` ("images", "detections", "camera_info")."""
@@ -81,11 +92,17 @@ class NodeStats:
             self._last_error = message
             self._last_error_age_start = self._clock()
 
+    def warning(self, message: str) -> None:
+        """Record a warning (a dropped message with a known cause); the latest one is reported."""
+        with self._lock:
+            self._last_warning = message
+
     def snapshot(self, reset: bool = True) -> dict:
         """Figures of the period since the last reset, plus totals. Keys: period_s, rates_hz (per input and
-        "frames"), drops (this period, by reason), drops_total, frames_total, objects_per_frame,
-        estimates_per_frame, latency_ms_mean/max, inference_ms_mean/max, errors, errors_total, last_error,
-        last_error_age_s (None when there was none)."""
+        "frames"), received (this period) and received_total (by input), drops (this period, by reason),
+        drops_total, frames_total, objects_per_frame, estimates_per_frame, latency_ms_mean/max,
+        inference_ms_mean/max, errors, errors_total, last_error, last_error_age_s (None when there was none),
+        last_warning."""
         with self._lock:
             now = self._clock()
             period, elapsed = self._period, max(now - self._period_start, 1e-9)
@@ -93,6 +110,7 @@ class NodeStats:
             rates["frames"] = period.frames / elapsed
             snap = {
                 "period_s": elapsed, "rates_hz": rates, "received": dict(period.received),
+                "received_total": dict(self._totals.received),
                 "drops": dict(period.drops), "drops_total": dict(self._totals.drops),
                 "frames": period.frames, "frames_total": self._totals.frames,
                 "objects_per_frame": period.objects / period.frames if period.frames else 0.0,
@@ -104,6 +122,7 @@ class NodeStats:
                 "errors": period.errors, "errors_total": self._totals.errors, "last_error": self._last_error,
                 "last_error_age_s": None if self._last_error_age_start is None
                 else now - self._last_error_age_start,
+                "last_warning": self._last_warning,
             }
             if reset:
                 self._period, self._period_start = _Period(), now
@@ -127,8 +146,12 @@ def _fmt(value) -> str:
 
 
 def key_values(snap: dict) -> list[tuple[str, str]]:
-    """The snapshot as flat (key, value) strings, in a stable order."""
+    """The snapshot as flat (key, value) strings, in a stable order. ``pending_images`` and
+    ``pending_detections`` appear when the snapshot has them (the node adds its queue lengths)."""
     pairs = [(f"rate_{kind}_hz", snap["rates_hz"][kind]) for kind in (*INPUT_COUNTERS, "frames")]
+    received = snap.get("received_total", {})
+    pairs += [(f"received_{kind}_total", received.get(kind, 0)) for kind in INPUT_COUNTERS]
+    pairs += [(key, snap[key]) for key in ("pending_images", "pending_detections") if key in snap]
     pairs += [("frames_total", snap["frames_total"]), ("objects_per_frame", snap["objects_per_frame"]),
               ("estimates_per_frame", snap["estimates_per_frame"]),
               ("latency_ms_mean", snap["latency_ms_mean"]),
@@ -136,6 +159,7 @@ def key_values(snap: dict) -> list[tuple[str, str]]:
               ("inference_ms_max", snap["inference_ms_max"])]
     pairs += [(f"dropped_{reason}", count) for reason, count in sorted(snap["drops_total"].items())]
     pairs += [("errors_total", snap["errors_total"]), ("last_error", snap["last_error"] or "none"),
+              ("last_warning", snap.get("last_warning") or "none"),
               ("transport_losses", "not visible to the node (frames lost inside DDS are not counted)")]
     return [(key, _fmt(value)) for key, value in pairs]
 

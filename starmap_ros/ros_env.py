@@ -48,11 +48,19 @@ def find_package_file(relative: str) -> Path | None:
 def resolve_model_path(model_path: str) -> Path:
     """The model file for the ``model_path`` parameter: empty means the shipped model (see the module doc);
     a relative path is taken from the working directory first, then as a package file. Raises
-    FileNotFoundError naming the parameter and every place looked at."""
+    FileNotFoundError naming the parameter and every place looked at, or saying that the path is not a
+    regular file (a directory, a device) or holds a NUL byte (one error type, so callers handle one)."""
     if model_path:
+        if "\x00" in str(model_path):
+            raise FileNotFoundError(f"model_path {model_path!r} contains a NUL byte: set it to an exported "
+                                    f"StarMap .onnx file")
         path = Path(model_path).expanduser()
         if path.is_file():
             return path
+        if path.exists():
+            kind = "a directory" if path.is_dir() else "not a regular file"
+            raise FileNotFoundError(f"model_path '{model_path}' is {kind}: set it to an exported StarMap "
+                                    f".onnx file")
         packaged = None if path.is_absolute() else find_package_file(str(path))
         if packaged is not None:
             return packaged

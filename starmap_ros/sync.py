@@ -11,7 +11,12 @@
   more and are dropped ("image_unmatched", "detections_unmatched"); later arrivals at or before them are
   dropped on arrival ("image_stale", "detections_stale");
 - each queue holds at most ``queue_size`` entries; beyond that the oldest stamp goes
-  ("image_overflow", "detections_overflow").
+  ("image_overflow", "detections_overflow");
+- with ``reset_after_s``, an arrival that far or farther behind the last matched stamp of its stream is a
+  jump back (publisher restarted, bag looped), not a late message: the pairing restarts (queued entries are
+  dropped as "image_reset" / "detections_reset", ``resets`` counts it) and the arrival is queued.
+``stamp_problem`` flags stamps that must not reach the synchroniser at all (zero or far in the future: one
+such pair would make every later message stale).
 The lock is held only for these queue operations; callers process the returned pairs outside it.
 """
 
@@ -23,12 +28,23 @@ import threading
 from dataclasses import dataclass
 
 SYNC_DROP_REASONS = ("image_overflow", "detections_overflow", "image_unmatched", "detections_unmatched",
-                     "image_stale", "detections_stale")
+                     "image_stale", "detections_stale", "image_reset", "detections_reset")
+STAMP_PROBLEMS = ("zero_stamp", "future_stamp")
 
 
 def stamp_to_ns(stamp) -> int:
     """A builtin_interfaces/Time (rclpy or rosbags; ``sec`` and ``nanosec``) as integer nanoseconds."""
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def stamp_problem(stamp_ns: int, now_ns: int, max_future_s: float) -> str | None:
+    """"zero_stamp" for an unset stamp (0), "future_stamp" for one more than ``max_future_s`` seconds ahead of
+    ``now_ns`` (not checked while ``now_ns`` <= 0: a simulated clock that has not started), else None."""
+    if int(stamp_ns) == 0:
+        return "zero_stamp"
+    if now_ns > 0 and int(stamp_ns) - int(now_ns) > max_future_s * 1e9:
+        return "future_stamp"
+    return None
 
 
 @dataclass(frozen=True)
@@ -78,13 +94,20 @@ class StampSynchronizer:
 
     slop_s: largest stamp difference in seconds for an approximate match (0 = exact only).
     queue_size: entries kept per stream while waiting for a counterpart (>= 1).
+    reset_after_s: backward jump in seconds that restarts the pairing (None = never; see the module doc).
     """
 
-    def __init__(self, slop_s: float, queue_size: int):
+    def __init__(self, slop_s: float, queue_size: int, reset_after_s: float | None = None):
         if not (math.isfinite(slop_s) and slop_s >= 0):
             raise ValueError(f"slop_s must be a finite number of seconds >= 0, got {slop_s}")
         if int(queue_size) < 1 or int(queue_size) != queue_size:
             raise ValueError(f"queue_size must be an integer >= 1, got {queue_size}")
+        if reset_after_s is not None and not (math.isfinite(reset_after_s) and reset_after_s > 0):
+            raise ValueError(f"reset_after_s must be a finite number of seconds > 0 or None (never), got "
+                             f"{reset_after_s}")
+        self.reset_ns = None if reset_after_s is None else int(round(reset_after_s * 1e9))
+        self.resets = 0
+        self.last_jump_s = 0.0
         self.slop_ns = int(round(slop_s * 1e9))
         self.queue_size = int(queue_size)
         self._lock = threading.Lock()
@@ -114,10 +137,16 @@ class StampSynchronizer:
             return len(self._images.entries), len(self._detections.entries)
 
     def reset(self) -> None:
-        """Forget queued entries and the last matched stamps (e.g. after a bag loop or clock jump)."""
+        """Drop queued entries (counted as "image_reset" / "detections_reset") and forget the last matched
+        stamps (e.g. after a bag loop or clock jump)."""
         with self._lock:
-            self._images, self._detections = _StampQueue(), _StampQueue()
-            self._last_image_ns = self._last_detections_ns = None
+            self._reset_locked()
+
+    def _reset_locked(self) -> None:
+        self._counters["image_reset"] += len(self._images.entries)
+        self._counters["detections_reset"] += len(self._detections.entries)
+        self._images, self._detections = _StampQueue(), _StampQueue()
+        self._last_image_ns = self._last_detections_ns = None
 
     def _add(self, stamp_ns: int, item, is_image: bool) -> list[MatchedPair]:
         kind = "image" if is_image else "detections"
@@ -125,8 +154,13 @@ class StampSynchronizer:
             queue = self._images if is_image else self._detections
             last = self._last_image_ns if is_image else self._last_detections_ns
             if last is not None and stamp_ns <= last:
-                self._counters[f"{kind}_stale"] += 1
-                return []
+                if self.reset_ns is None or last - stamp_ns < self.reset_ns:
+                    self._counters[f"{kind}_stale"] += 1
+                    return []
+                self._reset_locked()
+                self.resets += 1
+                self.last_jump_s = (last - stamp_ns) / 1e9
+                queue = self._images if is_image else self._detections
             queue.insert(stamp_ns, item)
             if len(queue.entries) > self.queue_size:
                 queue.drop_oldest()
