@@ -5,6 +5,8 @@
   ros__parameters:
     # --- structural (read-only) ---
     model_path: ""              # StarMap .onnx; "" = the shipped models/starmap_default.onnx (package / share)
+    precision: "fp32"           # fp32 (model_path) | int8 (int8_model_path: static INT8, faster on heavy presets)
+    int8_model_path: ""         # INT8 .onnx for precision int8; "" = model_path's file with the suffix _int8.onnx
     input_size: 0               # crop side px; 0 = the model's (otherwise must equal it)
     threads: 2                  # ONNX Runtime intra-op threads
     detections_type: "vision_msgs"  # vision_msgs (Detection2DArray) | box_table (PointCloud2) | none (whole image)

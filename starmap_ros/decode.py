@@ -45,6 +45,60 @@ class Keypoints:
                          self.depth[index], self.points[index], self.grid_shape)
 
 
+_BEFORE = ((-1, -1), (-1, 0), (-1, 1), (0, -1))  # neighbours earlier in raster order: strictly greater
+_AFTER = ((0, 1), (1, -1), (1, 0), (1, 1))  # later ones: greater or equal
+
+
+def _float32_threshold(threshold: float) -> np.float32:
+    """The float32 t with (x > t) == (float(x) > threshold) for every float32 x (rounds toward -inf), so
+    float32 maps are compared in their own type without changing the float64 rule."""
+    largest = float(np.finfo(np.float32).max)
+    if threshold >= largest:  # only +inf exceeds it
+        return np.float32(largest)
+    if threshold <= -largest:  # everything but -inf exceeds it
+        return np.float32(-np.inf)
+    t = np.float32(threshold)
+    return np.nextafter(t, np.float32(-np.inf)) if float(t) > threshold else t
+
+
+def _peak_mask(maps: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """(values, is_peak) of (N, H, W) maps: values with NaN as -inf (float32 maps stay float32), and the
+    ``find_peaks`` rule applied to every map at once."""
+    values = maps if maps.dtype in (np.float32, np.float64) else maps.astype(np.float64)
+    nan = np.isnan(values)
+    if nan.any():
+        values = np.where(nan, -np.inf, values)
+    count, height, width = values.shape
+    padded = np.full((count, height + 2, width + 2), -np.inf, dtype=values.dtype)
+    padded[:, 1:-1, 1:-1] = values
+    is_peak = values > (_float32_threshold(threshold) if values.dtype == np.float32 else threshold)
+    for dr, dc in _BEFORE:
+        is_peak &= values > padded[:, 1 + dr:1 + dr + height, 1 + dc:1 + dc + width]
+    for dr, dc in _AFTER:
+        is_peak &= values >= padded[:, 1 + dr:1 + dr + height, 1 + dc:1 + dc + width]
+    return values, is_peak
+
+
+def _sorted_peaks(maps: np.ndarray, threshold: float, max_peaks: int | None):
+    """Peaks of all (N, H, W) maps: (map index, rows, cols, scores float64), grouped by map in order, each
+    map's peaks by score descending with ties in raster order, at most ``max_peaks`` per map."""
+    values, is_peak = _peak_mask(maps, threshold)
+    which, rows, cols = np.nonzero(is_peak)
+    scores = values[which, rows, cols].astype(np.float64)
+    order = np.lexsort((np.arange(which.size), -scores, which))  # map, then score desc, then raster order
+    which, rows, cols, scores = which[order], rows[order], cols[order], scores[order]
+    if max_peaks is not None and which.size:
+        starts = np.searchsorted(which, which)  # first position of each peak's map
+        keep = np.arange(which.size) - starts < int(max_peaks)
+        which, rows, cols, scores = which[keep], rows[keep], cols[keep], scores[keep]
+    return which, rows, cols, scores
+
+
+def _check_threshold(threshold) -> None:
+    if not np.isfinite(threshold):
+        raise ValueError(f"find_peaks: threshold must be finite, got {threshold}")
+
+
 def find_peaks(heatmap: np.ndarray, threshold: float, max_peaks: int | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Local maxima of a (H, W) heatmap over the 8-neighbourhood with value > ``threshold``.
@@ -52,31 +106,15 @@ def find_peaks(heatmap: np.ndarray, threshold: float, max_peaks: int | None = No
     Returns (rows, cols, scores), sorted by score descending, ties in raster order (row-major). Border pixels
     may be peaks: outside the map counts as -inf. Plateaus are resolved deterministically: a pixel is a peak
     when it is >= all 8 neighbours and strictly > those that come before it in raster order (up-left, up,
-    up-right, left), so of a run of equal maxima only its first pixel in raster order is kept. NaN values never
-    become peaks (and do not block their neighbours). ``max_peaks`` keeps only the highest ones.
+    up-right, left), so of a run of equal maxima only its first pixel in raster order is kept. NaN values
+    never become peaks (and do not block their neighbours). ``max_peaks`` keeps only the highest ones.
     """
     h = np.asarray(heatmap)
     if h.ndim != 2:
         raise ValueError(f"find_peaks: heatmap must be 2-D (H, W), got shape {h.shape}")
-    if not np.isfinite(threshold):
-        raise ValueError(f"find_peaks: threshold must be finite, got {threshold}")
-    values = np.where(np.isnan(h), -np.inf, h).astype(np.float64, copy=False)
-    padded = np.pad(values, 1, mode="constant", constant_values=-np.inf)
-    center = padded[1:-1, 1:-1]
-    is_peak = center > threshold
-    height, width = values.shape
-    for dr, dc in ((-1, -1), (-1, 0), (-1, 1), (0, -1)):
-        neighbour = padded[1 + dr:1 + dr + height, 1 + dc:1 + dc + width]
-        is_peak &= center > neighbour
-    for dr, dc in ((0, 1), (1, -1), (1, 0), (1, 1)):
-        neighbour = padded[1 + dr:1 + dr + height, 1 + dc:1 + dc + width]
-        is_peak &= center >= neighbour
-    rows, cols = np.nonzero(is_peak)
-    scores = values[rows, cols]
-    order = np.argsort(-scores, kind="stable")
-    if max_peaks is not None:
-        order = order[: int(max_peaks)]
-    return rows[order], cols[order], scores[order]
+    _check_threshold(threshold)
+    _, rows, cols, scores = _sorted_peaks(h[None], threshold, max_peaks)
+    return rows, cols, scores
 
 
 def lift_to_view(rows, cols, depth, grid_shape) -> np.ndarray:
@@ -95,6 +133,35 @@ def validate_output(output: np.ndarray) -> np.ndarray:
     return out
 
 
+def _read_at_peaks(outputs: np.ndarray, which, rows, cols):
+    """canview (M, 3) and depth (M,) float64 read at the peaks, and the mask of the finite ones."""
+    canview = outputs[which[:, None], np.array([1, 2, 3]), rows[:, None], cols[:, None]].astype(np.float64)
+    depth = outputs[which, 4, rows, cols].astype(np.float64)
+    finite = np.all(np.isfinite(canview), axis=1) & np.isfinite(depth)
+    return canview.reshape(-1, 3), depth, finite
+
+
+def decode_batch(outputs: np.ndarray, threshold: float = 0.05, max_peaks: int | None = None
+                 ) -> list[Keypoints]:
+    """``decode`` of every crop of a (N, 5, H, W) batch, vectorised over the batch (the same result as
+    ``[decode(o, threshold, max_peaks) for o in outputs]``, at a fraction of the per-crop cost)."""
+    out = np.asarray(outputs)
+    if out.ndim != 4 or out.shape[1] != NUM_CHANNELS:
+        raise ValueError(f"network outputs must be (N, {NUM_CHANNELS}, H, W), got shape {out.shape}")
+    _check_threshold(threshold)
+    which, rows, cols, scores = _sorted_peaks(out[:, 0], threshold, max_peaks)
+    canview, depth, finite = _read_at_peaks(out, which, rows, cols)
+    if not finite.all():
+        which, rows, cols, scores = which[finite], rows[finite], cols[finite], scores[finite]
+        canview, depth = canview[finite], depth[finite]
+    grid_shape = (int(out.shape[2]), int(out.shape[3]))
+    rows, cols = rows.astype(np.int64), cols.astype(np.int64)
+    points = lift_to_view(rows, cols, depth, grid_shape)
+    bounds = np.searchsorted(which, np.arange(out.shape[0] + 1))
+    return [Keypoints(rows[a:b], cols[a:b], scores[a:b], canview[a:b], depth[a:b], points[a:b], grid_shape)
+            for a, b in zip(bounds[:-1], bounds[1:])]
+
+
 def decode(output: np.ndarray, threshold: float = 0.05, max_peaks: int | None = None) -> Keypoints:
     """Keypoints of one crop's (5, H, W) output: peaks of channel 0 and channels 1-4 read at each peak.
 
@@ -102,11 +169,4 @@ def decode(output: np.ndarray, threshold: float = 0.05, max_peaks: int | None = 
     viewpoint solve).
     """
     out = validate_output(output)
-    rows, cols, scores = find_peaks(out[0], threshold, max_peaks)
-    canview = out[1:4, rows, cols].T.astype(np.float64)
-    depth = out[4, rows, cols].astype(np.float64)
-    finite = np.all(np.isfinite(canview), axis=1) & np.isfinite(depth)
-    grid_shape = (int(out.shape[1]), int(out.shape[2]))
-    keypoints = Keypoints(rows.astype(np.int64), cols.astype(np.int64), scores, canview.reshape(-1, 3), depth,
-                          lift_to_view(rows, cols, depth, grid_shape), grid_shape)
-    return keypoints if finite.all() else keypoints.subset(finite)
+    return decode_batch(out[None], threshold, max_peaks)[0]

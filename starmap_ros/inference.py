@@ -52,7 +52,7 @@ def _check_dims(kind: str, name: str, shape, expected: tuple, path: Path) -> int
     return int(shape[0]) if _is_fixed(shape[0]) else None
 
 
-def _session_options(threads: int):
+def _session_options(threads: int, spinning: bool = False):
     import onnxruntime as ort
 
     options = ort.SessionOptions()
@@ -61,20 +61,21 @@ def _session_options(threads: int):
     options.inter_op_num_threads = 1
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     # Spinning threads keep a core busy between frames; a perception node mostly waits.
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    options.add_session_config_entry("session.inter_op.allow_spinning", "0")
+    spin = "1" if spinning else "0"
+    options.add_session_config_entry("session.intra_op.allow_spinning", spin)
+    options.add_session_config_entry("session.inter_op.allow_spinning", spin)
     options.log_severity_level = 3
     return options
 
 
-def _open_session(path: Path, threads: int):
+def _open_session(path: Path, threads: int, spinning: bool = False):
     import onnxruntime as ort
 
     if not path.is_file():
         raise ModelLoadError(f"model file not found: {path} (set the model_path parameter / --model to an "
                              f"exported StarMap .onnx file)")
     try:
-        return ort.InferenceSession(str(path), sess_options=_session_options(threads),
+        return ort.InferenceSession(str(path), sess_options=_session_options(threads, spinning),
                                     providers=["CPUExecutionProvider"])
     except Exception as error:  # onnxruntime raises its own exception types for bad protobufs and graphs
         raise ModelLoadError(f"model file {path} could not be loaded as an ONNX model: {error}") from error
@@ -93,15 +94,18 @@ def _spec_from_session(session, path: Path) -> ModelSpec:
 class StarMapSession:
     """A loaded StarMap ONNX model.
 
-    model_path: the .onnx file. threads: intra-op threads (>= 1). warmup: run one zero crop at load so the
-    first frame is not slow and a broken graph fails here. ``spec`` is the model's ``ModelSpec``.
+    model_path: the .onnx file. threads: intra-op threads (>= 1). spinning: let ONNX Runtime's threads spin
+    between operators (lower latency on a quiet machine, a busy core while they spin; off by default, see the
+    module docstring and BENCHMARKS.md). warmup: run one zero crop at load so the
+    first frame is not slow and a broken graph (or one that outputs NaN / inf) fails here. ``spec`` is the
+    model's ``ModelSpec``.
     """
 
-    def __init__(self, model_path, threads: int = 2, warmup: bool = True):
+    def __init__(self, model_path, threads: int = 2, warmup: bool = True, spinning: bool = False):
         if int(threads) < 1:
             raise ValueError(f"threads must be >= 1, got {threads}")
         self.path = Path(model_path)
-        self._session = _open_session(self.path, int(threads))
+        self._session = _open_session(self.path, int(threads), bool(spinning))
         self.spec = _spec_from_session(self._session, self.path)
         self.fixed_batch = self._check_interface()
         self._total_ms = 0.0
@@ -153,6 +157,10 @@ class StarMapSession:
         if out.shape != expected:
             raise ModelLoadError(f"model {self.path}: output shape {out.shape} differs from {expected} "
                                  f"(the metadata's output_size does not match the graph)")
+        if not np.all(np.isfinite(out)):
+            raise ModelLoadError(f"model {self.path}: the warm-up run on a blank crop produced NaN or inf "
+                                 f"values; the model is broken (re-export it; check quantisation and the "
+                                 f"export's opset)")
 
     def _run_raw(self, batch: np.ndarray) -> np.ndarray:
         return self._session.run([OUTPUT_NAME], {INPUT_NAME: batch})[0]

@@ -16,6 +16,11 @@ Threads: subscriptions run in one callback group of a MultiThreadedExecutor and 
 synchroniser's lock is held just for that) and put the pair in a LatestFrameSlot; a separate worker thread
 takes the newest frame and runs the pipeline (ONNX Runtime releases the GIL), so parameters, diagnostics and
 the inputs stay live during inference and frames arriving meanwhile replace each other (counted).
+
+Stamps: an image or detection set stamped 0 or more than MAX_FUTURE_STAMP_S ahead of the node's clock is
+dropped with a warning (one such pair would make every later message stale); a stamp STAMP_JUMP_S (or twice
+sync_slop) behind the last paired one restarts the pairing (publisher restarted, bag looped). Every received
+image ends as a published frame or a counted drop (diagnostics.IMAGE_DROP_REASONS), or is still pending.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
+import time
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
@@ -30,6 +36,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_policy_name_from_kind, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
@@ -48,12 +55,19 @@ from starmap_ros.result_messages import (
     pose_array_message,
     pose_stamped_messages,
 )
-from starmap_ros.ros_env import resolve_model_path
-from starmap_ros.sync import LatestFrameSlot, StampSynchronizer, stamp_to_ns
+from starmap_ros.sync import LatestFrameSlot, StampSynchronizer, stamp_problem, stamp_to_ns
 
 NODE_NAME = "starmap_node"
 THROTTLE_S = 5.0
 OUTPUT_QOS = QoSProfile(depth=10)
+MAX_FUTURE_STAMP_S = 10.0  # s; clocks of one robot agree far better, a larger lead is a broken stamp
+STAMP_JUMP_S = 2.0  # s; a stamp this far behind the last paired one is a restart, not a late message
+STAMP_ADVICE = {
+    "zero_stamp": "its header stamp is 0 (the publisher does not stamp its messages): stamps pair images "
+                  "with detections and date the outputs, so fill header.stamp in the driver",
+    "future_stamp": "its header stamp is {ahead:.1f} s ahead of this node's clock (limit {limit:g} s): "
+                    "synchronise the clocks (e.g. chrony), or use sim time in every node",
+}
 
 
 class StartupError(RuntimeError):
@@ -93,19 +107,26 @@ class StarMapNode(Node):
         try:
             self._settings = declare_parameters(self)
         except InvalidParameterTypeException as error:
-            raise StartupError(f"invalid parameter type: {error} (write floats with a decimal point, "
-                               f"e.g. 2.0)") from error
+            hint = "write floats with a decimal point, e.g. 2.0" if "'INTEGER', expecting type 'DOUBLE'" in \
+                str(error) else "give it a value of the declared type, as in config/starmap.yaml"
+            raise StartupError(f"invalid parameter type: {error} ({hint})") from error
         except (ValueError, ParameterException) as error:
             raise StartupError(f"invalid parameters: {error}") from error
         settings = self._settings
+        self._warn_unknown_parameters()
         self._detections_type, self._boxes_from = detections_interface(settings.detections_type)
         self._session = self._load_model()
         self._pipeline = StarMapPipeline(self._session, settings.decode_config(), settings.class_name_map)
         self._stats = NodeStats()
         self._slot = LatestFrameSlot()
-        self._sync = StampSynchronizer(settings.sync_slop, settings.sync_queue_size) \
+        self._sync = StampSynchronizer(settings.sync_slop, settings.sync_queue_size,
+                                       reset_after_s=max(STAMP_JUMP_S, 2.0 * settings.sync_slop)) \
             if self._detections_type is not None else None
         self._sync_seen: dict[str, int] = {}
+        self._sync_resets = 0
+        self._in_flight = 0  # images in the slot or in the worker
+        self._in_flight_lock = threading.Lock()
+        self._last_logged: dict[str, float] = {}
         self._camera: PinholeCamera | None = None
         self._create_publishers()
         self._create_subscriptions()
@@ -116,18 +137,30 @@ class StarMapNode(Node):
         self._worker = threading.Thread(target=self._work, name="starmap_inference", daemon=True)
         self._worker.start()
         self.get_logger().info(
-            f"{NODE_NAME} ready: model {self._session.path} (input {self._session.input_size} px, grid "
+            f"{NODE_NAME} ready: model {self._session.path} ({settings.precision}, input "
+            f"{self._session.input_size} px, grid "
             f"{self._session.output_size}), detections_type {settings.detections_type}, "
             f"subscribed to {self.resolve_topic_name('image')}")
+
+    def _warn_unknown_parameters(self) -> None:
+        """A misspelt name in a params file or -p is otherwise ignored in silence (rclpy drops undeclared
+        overrides), leaving the default in force."""
+        builtin = ("use_sim_time", "start_type_description_service")
+        overrides = getattr(self, "_parameter_overrides", {})
+        unknown = sorted(name for name in overrides if name not in SPECS and name not in builtin
+                         and not name.startswith("qos_overrides."))
+        if unknown:
+            self.get_logger().warning(f"ignoring unknown parameter(s) {unknown}: check the spelling against "
+                                      f"config/starmap.yaml (their defaults stay in force)")
 
     def _load_model(self) -> StarMapSession:
         settings = self._settings
         try:
-            path = resolve_model_path(settings.model_path)
+            path = settings.model_file()
             session = StarMapSession(path, threads=settings.threads)
         except (FileNotFoundError, ModelLoadError) as error:
-            raise StartupError(f"cannot load the model (parameter model_path = '{settings.model_path}'): "
-                               f"{error}") from error
+            raise StartupError(f"cannot load the model (parameter model_path = '{settings.model_path}', "
+                               f"precision = '{settings.precision}'): {error}") from error
         if settings.input_size and settings.input_size != session.input_size:
             raise StartupError(f"parameter input_size = {settings.input_size} but the model {path} takes "
                                f"{session.input_size} px crops: set input_size to 0 or {session.input_size}")
@@ -179,15 +212,38 @@ class StarMapNode(Node):
     # --- input callbacks: pairing only, never inference -------------------------------------------------
     def _on_image(self, msg) -> None:
         self._stats.received("images")
+        stamp = self._checked_stamp("image", msg)
+        if stamp is None:
+            return
         if self._sync is None:
             self._enqueue(msg, None)
             return
-        for image, detections, _ in self._sync.add_image(stamp_to_ns(msg.header.stamp), msg):
-            self._enqueue(image, detections)
+        self._enqueue_pairs(self._sync.add_image(stamp, msg))
 
     def _on_detections(self, msg) -> None:
         self._stats.received("detections")
-        for image, detections, _ in self._sync.add_detections(stamp_to_ns(msg.header.stamp), msg):
+        stamp = self._checked_stamp("detections", msg)
+        if stamp is not None:
+            self._enqueue_pairs(self._sync.add_detections(stamp, msg))
+
+    def _checked_stamp(self, kind: str, msg) -> int | None:
+        """The message's stamp in ns, or None after counting and warning about a zero or future stamp."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        now = self.get_clock().now().nanoseconds
+        problem = stamp_problem(stamp, now, MAX_FUTURE_STAMP_S)
+        if problem is None:
+            return stamp
+        advice = STAMP_ADVICE[problem].format(ahead=(stamp - now) / 1e9, limit=MAX_FUTURE_STAMP_S)
+        self._warn(f"{kind}_{problem}", f"{kind} dropped: {advice}")
+        return None
+
+    def _enqueue_pairs(self, pairs) -> None:
+        if self._sync.resets != self._sync_resets:
+            self._sync_resets = self._sync.resets
+            self._warn("stamp_jump", f"stamps jumped back by {self._sync.last_jump_s:.1f} s (publisher "
+                                     f"restarted or bag looped): pairing restarted, queued messages dropped",
+                       count=False)
+        for image, detections, _ in pairs:
             self._enqueue(image, detections)
 
     def _on_camera_info(self, msg) -> None:
@@ -198,7 +254,11 @@ class StarMapNode(Node):
             self._report("bad_camera_info", str(error))
 
     def _enqueue(self, image, detections) -> None:
-        if self._slot.put((image, detections)):
+        with self._in_flight_lock:
+            replaced = self._slot.put((image, detections))
+            if not replaced:
+                self._in_flight += 1
+        if replaced:
             self._stats.dropped("frame_replaced")
 
     # --- worker ------------------------------------------------------------------------------------------
@@ -210,12 +270,33 @@ class StarMapNode(Node):
             try:
                 self._process(*item)
             except Exception as error:  # the node must survive any single frame
+                if not self.context.ok():
+                    return  # shutting down: the frame in progress could not be published, nothing failed
                 self._report("frame_failed", f"frame failed: {type(error).__name__}: {error}")
+            finally:
+                with self._in_flight_lock:
+                    self._in_flight -= 1
+
+    def _should_log(self, key: str) -> bool:
+        """Throttle per reason (rclpy throttles per call site, which would hide one reason behind another)."""
+        now = time.monotonic()
+        if now - self._last_logged.get(key, -THROTTLE_S) < THROTTLE_S:
+            return False
+        self._last_logged[key] = now
+        return True
 
     def _report(self, reason: str, message: str) -> None:
         self._stats.dropped(reason)
         self._stats.error(message)
-        self.get_logger().error(message, throttle_duration_sec=THROTTLE_S)
+        if self._should_log(reason):
+            self.get_logger().error(message)
+
+    def _warn(self, reason: str, message: str, count: bool = True) -> None:
+        if count:
+            self._stats.dropped(reason)
+        self._stats.warning(message)
+        if self._should_log(reason):
+            self.get_logger().warning(message)
 
     def _process(self, image_msg, detections_msg) -> None:
         settings = self._settings
@@ -235,6 +316,13 @@ class StarMapNode(Node):
         frame = self._pipeline.process(image, boxes, settings.decode_config())
         for reason, count in frame.dropped.items():
             self._stats.dropped("box_" + reason, count)
+        if frame.non_finite_crops:
+            message = (f"the model's output holds NaN or inf for {frame.non_finite_crops} of "
+                       f"{len(frame.objects)} object(s); those values are ignored, but the model is broken "
+                       f"(re-export it, check quantisation)")
+            self._stats.error(message)
+            if self._should_log("non_finite_output"):
+                self.get_logger().error(message)
         self._publish(image, image_msg.header, frame, settings)
 
     def _publish(self, image, header, frame, settings) -> None:
@@ -274,6 +362,10 @@ class StarMapNode(Node):
                     self._stats.dropped("sync_" + reason, count - self._sync_seen.get(reason, 0))
                     self._sync_seen[reason] = count
         snap = self._stats.snapshot()
+        queued_images, queued_detections = self._sync.pending() if self._sync is not None else (0, 0)
+        with self._in_flight_lock:
+            snap["pending_images"] = queued_images + self._in_flight
+        snap["pending_detections"] = queued_detections
         stamp = self.get_clock().now().to_msg()
         self._pub_diagnostics.publish(diagnostic_array(snap, stamp, f"{self.get_name()}: StarMap pipeline",
                                                        self.get_fully_qualified_name()))
@@ -312,8 +404,15 @@ def _parse_cli(argv) -> None:
 def main(args=None) -> int:
     """Entry point of ``starmap_node`` / ``python -m starmap_ros.node``; returns the exit status."""
     argv = sys.argv if args is None else args
-    _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
+    try:
+        _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
+        rclpy.init(args=argv)
+    except _rclpy.RCLError as error:
+        # a malformed or missing --params-file, or a bad remapping, ends here
+        rclpy.logging.get_logger(NODE_NAME).error(
+            f"{NODE_NAME} cannot start: bad ROS arguments: {error} (check that the --params-file exists and "
+            f"is valid YAML in the ros__parameters layout of config/starmap.yaml)")
+        return 1
     node, executor, status = None, None, 0
     try:
         node = StarMapNode()

@@ -6,17 +6,25 @@ read-only; the decode and output parameters may change at run time and apply fro
 
 ROS parameters have no "None" and YAML cannot type an empty list, so: ``keypoint_id_max_distance`` 0 and
 ``max_peaks`` 0 mean "no limit"; ``class_names`` and ``object_sizes`` are comma-separated strings.
+
+Precision: ``precision`` fp32 loads ``model_path``; int8 loads ``int8_model_path``, by default the FP32 file's
+static INT8 sibling ``<name>_int8.onnx`` (``int8_sibling``; written by ``python -m training.quantize``). INT8
+pays on the heavy presets (about 2.5x on the paper preset here) and little on the small ones.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+from pathlib import Path
 
 from starmap_ros.pipeline import DecodeConfig
+from starmap_ros.ros_env import resolve_model_path
 from starmap_ros.viewpoint import METHODS
 
 DETECTIONS_TYPES = ("vision_msgs", "box_table", "none")
+PRECISIONS = ("fp32", "int8")
+INT8_SUFFIX = "_int8.onnx"
 
 
 @dataclass(frozen=True)
@@ -35,6 +43,10 @@ class ParamSpec:
 PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("model_path", "", "StarMap ONNX model file; empty = the shipped models/starmap_default.onnx "
               "(next to the module or in share/starmap_ros)", read_only=True),
+    ParamSpec("precision", "fp32", "model precision: fp32 (model_path) or int8 (int8_model_path: static "
+              "INT8, faster on the heavy presets)", read_only=True, choices=PRECISIONS),
+    ParamSpec("int8_model_path", "", "INT8 model for precision int8; empty = model_path's file with the "
+              "suffix _int8.onnx (models/starmap_default_int8.onnx for the shipped model)", read_only=True),
     ParamSpec("input_size", 0, "crop side in pixels; 0 = the model's, otherwise it must equal the model's",
               read_only=True, limits=(0, 2048)),
     ParamSpec("threads", 2, "ONNX Runtime intra-op threads", read_only=True, limits=(1, 64)),
@@ -102,6 +114,8 @@ class NodeSettings:
     """All parameter values, checked. Build with ``from_values``; ``decode_config`` is the pipeline's part."""
 
     model_path: str
+    precision: str
+    int8_model_path: str
     input_size: int
     threads: int
     detections_type: str
@@ -149,6 +163,22 @@ class NodeSettings:
             keypoint_id_max_distance=float(self.keypoint_id_max_distance) or None,
             max_peaks=int(self.max_peaks) or None)
 
+    def model_file(self) -> Path:
+        """The model file to load for ``precision`` (see the module docstring); FileNotFoundError naming the
+        parameter and the fix when it does not exist."""
+        if self.precision != "int8":
+            return resolve_model_path(self.model_path)
+        if self.int8_model_path:
+            return resolve_model_path(self.int8_model_path)
+        fp32 = resolve_model_path(self.model_path)
+        int8 = int8_sibling(fp32)
+        if not int8.is_file():
+            raise FileNotFoundError(f"precision is int8 but {int8} (the INT8 sibling of {fp32}) does not "
+                                    f"exist: write it with `python -m training.quantize --model {fp32} "
+                                    f"--data DIR --out {int8}`, set int8_model_path, or set precision to "
+                                    f"fp32")
+        return int8
+
     @property
     def class_name_map(self) -> dict[str, str]:
         return parse_class_names(self.class_names)
@@ -156,6 +186,13 @@ class NodeSettings:
     @property
     def object_size_map(self) -> dict[str, float]:
         return parse_object_sizes(self.object_sizes)
+
+
+def int8_sibling(model_path) -> Path:
+    """The INT8 file that goes with an FP32 model: ``name.onnx`` -> ``name_int8.onnx`` (same folder)."""
+    path = Path(model_path)
+    stem = path.name[:-len(".onnx")] if path.name.endswith(".onnx") else path.name
+    return path.with_name(stem + INT8_SUFFIX)
 
 
 def _check_value(spec: ParamSpec, value) -> None:

@@ -27,7 +27,7 @@ from typing import Protocol
 import numpy as np
 
 from starmap_ros.crop import CropTransform, crop_transform_for_box, warp_crop
-from starmap_ros.decode import decode
+from starmap_ros.decode import Keypoints, decode_batch
 from starmap_ros.detections import Boxes, validate_boxes
 from starmap_ros.geometry import quaternion_from_matrix, view_to_optical
 from starmap_ros.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
@@ -140,13 +140,16 @@ class FrameTiming:
 
 @dataclass(frozen=True)
 class FrameResult:
-    """All detections of one frame in input order, the rejected-box counts by reason, and the timing."""
+    """All detections of one frame in input order, the rejected-box counts by reason, and the timing.
+    non_finite_crops: crops whose model output held NaN or inf (a broken model; such values never become
+    keypoints, so those objects usually end without an estimate)."""
 
     objects: list[ObjectResult]
     dropped: dict[str, int]
     timing: FrameTiming
     image_shape: tuple[int, int]
     whole_image: bool = False
+    non_finite_crops: int = 0
 
     @property
     def num_estimates(self) -> int:
@@ -229,7 +232,7 @@ class StarMapPipeline:
         transforms = [crop_transform_for_box(box, size, cfg.crop_scale, img.shape) for box in kept.xyxy]
         crops = np.empty((len(transforms), size, size, 3), dtype=np.uint8)
         for i, transform in enumerate(transforms):
-            crops[i] = warp_crop(img, transform)
+            warp_crop(img, transform, out=crops[i])  # one warpAffine straight into the batch, no copy
         rejected = _rejection_reasons(all_boxes, kept_indices, img.shape, cfg.min_box_size) \
             if len(kept) < len(all_boxes) else {}
         return PreparedCrops(self.spec.normalize(crops), all_boxes, transforms, kept, kept_indices, rejected,
@@ -250,9 +253,12 @@ class StarMapPipeline:
         decoded = self.process_outputs(outputs, prepared.transforms, prepared.kept, prepared.kept_indices,
                                        cfg)
         objects = self._merge(decoded, prepared.rejected, prepared.boxes)
+        non_finite = int(np.count_nonzero(~np.isfinite(outputs).reshape(len(outputs), -1).all(axis=1))) \
+            if len(outputs) else 0
         timing = FrameTiming((after_crop - start) * 1e3, (after_model - after_crop) * 1e3,
                              (time.perf_counter() - after_model) * 1e3)
-        return FrameResult(objects, dict(prepared.dropped), timing, tuple(np.shape(image)[:2]), boxes is None)
+        return FrameResult(objects, dict(prepared.dropped), timing, tuple(np.shape(image)[:2]), boxes is None,
+                           non_finite)
 
     def _merge(self, decoded: list[ObjectResult], rejected: dict[int, str], boxes: Boxes
                ) -> list[ObjectResult]:
@@ -280,12 +286,17 @@ class StarMapPipeline:
             raise ValueError(f"process_outputs: need outputs (N, 5, G, G), N transforms and N boxes; got "
                              f"outputs {out.shape}, {n} transforms, {len(boxes)} boxes")
         indices = np.arange(n) if detection_indices is None else np.asarray(detection_indices).reshape(-1)
-        return [self._decode_object(out[i], transforms[i], boxes, i, int(indices[i]), cfg) for i in range(n)]
+        # peaks of all crops in one vectorised pass; the solve and the ids stay per object
+        keypoints = decode_batch(out, cfg.peak_threshold, cfg.max_peaks) if n else []
+        return [self._decode_object(keypoints[i], transforms[i], boxes, i, int(indices[i]), cfg)
+                for i in range(n)]
 
-    def _decode_object(self, output: np.ndarray, transform: CropTransform, boxes: Boxes, i: int,
+    def _decode_object(self, keypoints: Keypoints, transform: CropTransform, boxes: Boxes, i: int,
                        detection_index: int, cfg: DecodeConfig) -> ObjectResult:
-        keypoints = decode(output, cfg.peak_threshold, cfg.max_peaks)
-        grid = int(output.shape[-1])
+        finite = np.isfinite(keypoints.scores)
+        if not finite.all():  # +inf starmap values pass find_peaks: a broken model (non_finite_crops)
+            keypoints = keypoints.subset(finite)
+        grid = int(keypoints.grid_shape[1])
         xy = transform.grid_to_image(keypoints.grid_xy, grid) if len(keypoints) else np.zeros((0, 2))
         class_id = boxes.class_ids[i]
         category = self.category_of(class_id)
