@@ -62,12 +62,13 @@ def _float32_threshold(threshold: float) -> np.float32:
 
 
 def _peak_mask(maps: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """(values, is_peak) of (N, H, W) maps: values with NaN as -inf (float32 maps stay float32), and the
+    """(values, is_peak) of (N, H, W) maps: values with NaN and inf as -inf (float32 maps stay float32), and the
     ``find_peaks`` rule applied to every map at once."""
     values = maps if maps.dtype in (np.float32, np.float64) else maps.astype(np.float64)
-    nan = np.isnan(values)
-    if nan.any():
-        values = np.where(nan, -np.inf, values)
+    # NaN and +-inf are broken outputs, not confident peaks: treat them as "below everything".
+    bad = ~np.isfinite(values)
+    if bad.any():
+        values = np.where(bad, -np.inf, values)
     count, height, width = values.shape
     padded = np.full((count, height + 2, width + 2), -np.inf, dtype=values.dtype)
     padded[:, 1:-1, 1:-1] = values
@@ -106,8 +107,8 @@ def find_peaks(heatmap: np.ndarray, threshold: float, max_peaks: int | None = No
     Returns (rows, cols, scores), sorted by score descending, ties in raster order (row-major). Border pixels
     may be peaks: outside the map counts as -inf. Plateaus are resolved deterministically: a pixel is a peak
     when it is >= all 8 neighbours and strictly > those that come before it in raster order (up-left, up,
-    up-right, left), so of a run of equal maxima only its first pixel in raster order is kept. NaN values
-    never become peaks (and do not block their neighbours). ``max_peaks`` keeps only the highest ones.
+    up-right, left), so of a run of equal maxima only its first pixel in raster order is kept. NaN and
+    infinite values never become peaks (and do not block their neighbours). ``max_peaks`` keeps only the highest ones.
     """
     h = np.asarray(heatmap)
     if h.ndim != 2:

@@ -32,7 +32,7 @@ from starmap_ros.detections import Boxes, validate_boxes
 from starmap_ros.geometry import quaternion_from_matrix, view_to_optical
 from starmap_ros.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
 from starmap_ros.model_spec import ModelSpec
-from starmap_ros.viewpoint import METHODS, solve_viewpoint
+from starmap_ros.viewpoint import METHODS, ViewpointSolution, solve_viewpoints
 
 STATUS_OK = "ok"
 STATUS_TOO_FEW = "too_few_keypoints"
@@ -201,6 +201,12 @@ def _check_image(image) -> np.ndarray:
     return arr
 
 
+def _finite_scores(keypoints: Keypoints) -> Keypoints:
+    """Drop keypoints with non-finite scores (a broken model; counted as non_finite_crops)."""
+    finite = np.isfinite(keypoints.scores)
+    return keypoints if finite.all() else keypoints.subset(finite)
+
+
 class StarMapPipeline:
     """Crops, one batched model call, decoding. ``runner``: a ``StarMapSession`` or anything with ``spec``
     and ``run``. ``class_names`` maps a detection class id (string) to a template category; ids not in it
@@ -286,16 +292,14 @@ class StarMapPipeline:
             raise ValueError(f"process_outputs: need outputs (N, 5, G, G), N transforms and N boxes; got "
                              f"outputs {out.shape}, {n} transforms, {len(boxes)} boxes")
         indices = np.arange(n) if detection_indices is None else np.asarray(detection_indices).reshape(-1)
-        # peaks of all crops in one vectorised pass; the solve and the ids stay per object
-        keypoints = decode_batch(out, cfg.peak_threshold, cfg.max_peaks) if n else []
-        return [self._decode_object(keypoints[i], transforms[i], boxes, i, int(indices[i]), cfg)
+        # peaks of all crops and the depth solve in vectorised passes; ids and messages stay per object
+        keypoints = [_finite_scores(k) for k in decode_batch(out, cfg.peak_threshold, cfg.max_peaks)] if n else []
+        solutions = solve_viewpoints(keypoints, cfg.solver, cfg.min_keypoints) if n else []
+        return [self._decode_object(keypoints[i], solutions[i], transforms[i], boxes, i, int(indices[i]), cfg)
                 for i in range(n)]
 
-    def _decode_object(self, keypoints: Keypoints, transform: CropTransform, boxes: Boxes, i: int,
-                       detection_index: int, cfg: DecodeConfig) -> ObjectResult:
-        finite = np.isfinite(keypoints.scores)
-        if not finite.all():  # +inf starmap values pass find_peaks: a broken model (non_finite_crops)
-            keypoints = keypoints.subset(finite)
+    def _decode_object(self, keypoints: Keypoints, solution: ViewpointSolution | None, transform: CropTransform,
+                       boxes: Boxes, i: int, detection_index: int, cfg: DecodeConfig) -> ObjectResult:
         grid = int(keypoints.grid_shape[1])
         xy = transform.grid_to_image(keypoints.grid_xy, grid) if len(keypoints) else np.zeros((0, 2))
         class_id = boxes.class_ids[i]
@@ -311,7 +315,6 @@ class StarMapPipeline:
                       depth=keypoints.depth, transform=transform)
         if len(keypoints) < cfg.min_keypoints:
             return ObjectResult(status=STATUS_TOO_FEW, **common)
-        solution = solve_viewpoint(keypoints, cfg.solver, cfg.min_keypoints)
         if solution is None:
             return ObjectResult(status=STATUS_DEGENERATE, **common)
         optical = view_to_optical(solution.rotation)

@@ -117,8 +117,7 @@ def solve_viewpoint(keypoints: Keypoints, method: str = "depth", min_keypoints: 
     """
     if method not in METHODS:
         raise ValueError(f"viewpoint method must be one of {METHODS}, got {method!r}")
-    usable = (np.isfinite(keypoints.scores) & (keypoints.scores > 0)
-              & np.all(np.isfinite(keypoints.canview), axis=1) & np.all(np.isfinite(keypoints.points), axis=1))
+    usable = _usable(keypoints)
     if int(usable.sum()) < max(3, int(min_keypoints)):
         return None
     canview = keypoints.canview[usable]
@@ -130,6 +129,67 @@ def solve_viewpoint(keypoints: Keypoints, method: str = "depth", min_keypoints: 
         return _solve_pnp(canview, points[:, :2], weights)
     except ValueError:
         return None
+
+
+def _usable(keypoints: Keypoints) -> np.ndarray:
+    return (np.isfinite(keypoints.scores) & (keypoints.scores > 0)
+            & np.all(np.isfinite(keypoints.canview), axis=1) & np.all(np.isfinite(keypoints.points), axis=1))
+
+
+def _segment_sums(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Sums of consecutive row segments beginning at ``starts`` (all segments non-empty)."""
+    return np.add.reduceat(values, starts, axis=0)
+
+
+def _solve_depth_batch(canview: np.ndarray, points: np.ndarray, weights: np.ndarray, counts: np.ndarray
+                       ) -> list[ViewpointSolution | None]:
+    """Umeyama for many objects at once; rows of the (M, 3) arrays are grouped by object (``counts``)."""
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    owner = np.repeat(np.arange(len(counts)), counts)
+    w = weights / _segment_sums(weights, starts)[owner]
+    mu_q = _segment_sums(canview * w[:, None], starts)
+    mu_p = _segment_sums(points * w[:, None], starts)
+    q_c, p_c = canview - mu_q[owner], points - mu_p[owner]
+    cov_q = _segment_sums(np.einsum("ni,nj->nij", q_c * w[:, None], q_c), starts)
+    cov = _segment_sums(np.einsum("ni,nj->nij", p_c * w[:, None], q_c), starts)
+    var_q = np.trace(cov_q, axis1=1, axis2=2)
+    eig_q = np.linalg.eigvalsh(cov_q)  # ascending; rank < 2 (coincident or collinear) is degenerate
+    u, sing, vt = np.linalg.svd(cov)
+    d = np.ones((len(counts), 3))
+    d[np.linalg.det(u) * np.linalg.det(vt) < 0, 2] = -1.0
+    rotation = np.einsum("mij,mj,mjk->mik", u, d, vt)
+    scale = (sing * d).sum(axis=1) / np.maximum(var_q, 1e-300)
+    translation = mu_p - scale[:, None] * np.einsum("mij,mj->mi", rotation, mu_q)
+    fitted = scale[owner, None] * np.einsum("nij,nj->ni", rotation[owner], canview) + translation[owner]
+    rms = np.sqrt(_segment_sums(w * np.sum((points - fitted) ** 2, axis=1), starts))
+    degenerate = (var_q <= 1e-18) | (eig_q[:, 1] <= 1e-18 * np.maximum(eig_q[:, 2], 1e-300))
+    return [None if degenerate[m] else
+            ViewpointSolution(rotation[m], float(scale[m]), translation[m], float(rms[m]), int(counts[m]), "depth")
+            for m in range(len(counts))]
+
+
+def solve_viewpoints(keypoints_list: list[Keypoints], method: str = "depth", min_keypoints: int = 3
+                     ) -> list[ViewpointSolution | None]:
+    """``solve_viewpoint`` for many objects; the depth solve runs vectorised over all of them at once.
+
+    Same results as ``[solve_viewpoint(k, method, min_keypoints) for k in keypoints_list]`` up to rounding.
+    """
+    if method not in METHODS:
+        raise ValueError(f"viewpoint method must be one of {METHODS}, got {method!r}")
+    if method != "depth":
+        return [solve_viewpoint(k, method, min_keypoints) for k in keypoints_list]
+    masks = [_usable(k) for k in keypoints_list]
+    solvable = [m for m, mask in enumerate(masks) if int(mask.sum()) >= max(3, int(min_keypoints))]
+    results: list[ViewpointSolution | None] = [None] * len(keypoints_list)
+    if not solvable:
+        return results
+    pick = [keypoints_list[m].subset(masks[m]) for m in solvable]
+    solutions = _solve_depth_batch(np.concatenate([k.canview for k in pick]), np.concatenate([k.points for k in pick]),
+                                   np.concatenate([k.scores for k in pick]).astype(np.float64),
+                                   np.array([len(k) for k in pick]))
+    for m, solution in zip(solvable, solutions):
+        results[m] = solution
+    return results
 
 
 def estimate_rotation(output: np.ndarray, threshold: float = 0.05, method: str = "depth",

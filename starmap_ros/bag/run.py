@@ -63,7 +63,8 @@ def open_session(settings, options: RunOptions) -> StarMapSession:
     """The model of ``options.model`` or the parameter ``model_path``; BagError with the fix otherwise."""
     threads = options.threads or settings.threads
     try:
-        path = resolve_model_path(options.model or settings.model_path)
+        # --model wins; otherwise the node's parameters decide, precision (fp32 / int8) included.
+        path = resolve_model_path(options.model) if options.model else settings.model_file()
         return StarMapSession(path, threads=threads)
     except (FileNotFoundError, ModelLoadError) as error:
         raise BagError(f"cannot load the model: {error} (pass --model MODEL.onnx)") from error

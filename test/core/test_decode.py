@@ -90,3 +90,12 @@ def test_decode_drops_non_finite_channel_values():
 def test_lift_rectangular_grid():
     p = lift_to_view([0, 8], [0, 4], [0.0, 1.0], (8, 4))
     np.testing.assert_allclose(p, [[0, 1, 0], [1, 0, 1]])
+
+
+def test_infinite_values_are_not_peaks():
+    h = np.zeros((5, 5))
+    h[1, 1] = np.inf
+    h[3, 3] = 0.6
+    h[0, 4] = -np.inf
+    rows, cols, _ = find_peaks(h, 0.1)
+    assert list(zip(rows.tolist(), cols.tolist())) == [(3, 3)]

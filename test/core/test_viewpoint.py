@@ -5,7 +5,7 @@ import pytest
 
 from starmap_ros.decode import Keypoints, decode
 from starmap_ros.geometry import rotation_error, rotation_from_viewpoint
-from starmap_ros.viewpoint import estimate_rotation, solve_viewpoint
+from starmap_ros.viewpoint import estimate_rotation, solve_viewpoint, solve_viewpoints
 
 from .synthetic_maps import render_output
 
@@ -92,3 +92,23 @@ def test_solution_scale_and_residual():
     sol = solve_viewpoint(decode(out, 0.05))
     assert sol is not None and abs(sol.scale - 0.55) < 0.03
     assert sol.residual < 0.02 and np.linalg.det(sol.rotation) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("method", ["depth", "pnp"])
+def test_batched_solve_equals_single(method):
+    outputs = [render_output(a, e, t) for a, e, t in random_viewpoints(20, seed=3)]
+    outputs.append(np.zeros((5, 64, 64), np.float32))  # no peaks: None in both
+    collinear = np.zeros((5, 64, 64), np.float32)
+    for i, c in enumerate((10, 20, 30, 40)):
+        collinear[0, 32, c] = 1.0
+        collinear[1:4, 32, c] = [0.1 * i, 0.2 * i, 0.0]
+    outputs.append(collinear)
+    keypoints = [decode(o, 0.05) for o in outputs]
+    batch = solve_viewpoints(keypoints, method)
+    for k, b in zip(keypoints, batch):
+        single = solve_viewpoint(k, method)
+        assert (single is None) == (b is None)
+        if single is not None:
+            assert rotation_error(single.rotation, b.rotation) < 1e-9
+            assert abs(single.scale - b.scale) < 1e-9 and abs(single.residual - b.residual) < 1e-9
+            np.testing.assert_allclose(single.translation, b.translation, atol=1e-9)
