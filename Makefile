@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: venv test test-long lint samples demo soak clean
+.PHONY: venv test test-long lint samples demo soak bench data train model clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,39 @@ test-long: venv
 samples: venv
 	$(PY) -m training.synthetic.generate --out data/synthetic/samples --train 48 --val 0 --test 0 --novel 0 --seed 7
 	$(PY) -m training.contact_sheet --cache data/synthetic/samples --out docs/samples.png --n 24
+
+## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md).
+DATA := data/synthetic/default
+RUN ?= runs/cpu_small
+MODEL := starmap_ros/models/starmap_default.onnx
+data: venv
+	$(PY) -m training.synthetic.generate --out $(DATA) --train 20000 --val 500 --test 1000 --novel 1000 \
+		--size 256 --seed 0 --workers 2
+train: data
+	$(PY) -m training.train --data $(DATA) --out $(RUN) --preset cpu_small --time-budget-minutes 90 \
+		--stage-fractions 0.2,0.2,0.6 --batch-size 16 --workers 2 --threads 2 --lr-drop-at 0.8 --seed 0 --no-progress
+model: venv
+	$(PY) -m training.export --checkpoint $(RUN)/last.pt --out $(MODEL)
+	$(PY) -m training.quantize --model $(MODEL) --data $(DATA) --out $(MODEL:.onnx=_int8.onnx)
+	$(PY) -m training.evaluate --model $(MODEL) --data $(DATA) --split test novel --out reports/model_fp32 \
+		--latency-runs 50 --no-progress
+	$(PY) -m training.evaluate --model $(MODEL:.onnx=_int8.onnx) --data $(DATA) --split test novel \
+		--out reports/model_int8 --latency-runs 50 --no-progress
+	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
+		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
+		--limitation "Below the aim: the canview channel is the bottleneck (Table 4: ground-truth starmap plus \
+predicted canview and depth is no better than all predicted; ground-truth canview brings the error to a few \
+degrees). 90 CPU minutes with the 0.42 M-parameter preset were not enough; train longer, on a GPU, or a larger preset." \
+		--limitation "Trained and evaluated on procedural synthetic objects only; accuracy on real images is unmeasured." \
+		--limitation "Rotationally symmetric categories (bottle, tables, boxes) are ambiguous in azimuth by construction." \
+		--limitation "The rotation is the crop's view-frame rotation (weak perspective): objects far off the optical axis \
+of a wide-angle camera carry an extra error of up to the off-axis angle."
+
+
+## make bench: the benchmark suite; writes BENCHMARKS.md (and bench_out/benchmarks.json). With the training
+## data present (make data) it also measures the shipped model's FP32 vs INT8 accuracy.
+bench: venv
+	$(PY) -m bench.run $(if $(wildcard $(DATA)/test.jsonl),--accuracy-data $(DATA),)
 
 ## make demo: generate the demo bag, run the shipped model over it, evaluate, tune the threshold, write a report.
 DEMO := data/demo

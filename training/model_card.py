@@ -73,9 +73,16 @@ def _training_lines(run: str) -> list[str]:
         f"{train.get('stage_fractions')} of a {train.get('time_budget_minutes')} min wall-clock budget.",
         f"- Command: `{train['command']}` (torch {train.get('torch')}, world size {train.get('world_size')}).",
     ]
-    for key in ("steps", "samples_seen", "wall_time_s", "stage_steps", "epochs"):
-        if key in summary:
-            lines.append(f"- {key.replace('_', ' ')}: {summary[key]}")
+    metrics = summary.get("metrics", {})
+    steps = int(summary.get("progress", {}).get("step", 0))
+    crops = steps * int(train["batch_size"]) * int(train.get("world_size") or 1)
+    epochs = crops / max(int(config.get("steps_per_epoch", 0)) * int(train["batch_size"]), 1)
+    lines.append(f"- Trained {steps} steps ({crops} crops, {epochs:.1f} epochs) in "
+                 f"{float(summary.get('wall_time_s', 0.0)) / 60:.1f} min wall time on the CPU "
+                 f"(`{os.path.join(run, 'summary.json')}`; loss curves in `train_log.csv`, `val_log.csv`).")
+    lines.append(f"- Final validation ({metrics.get('n')} val crops, depth solver): Acc@pi/6 "
+                 f"{float(metrics.get('acc_pi6', float('nan'))):.3f}, MedErr "
+                 f"{float(metrics.get('med_err_deg', float('nan'))):.1f} deg.")
     return lines
 
 
