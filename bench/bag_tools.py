@@ -73,17 +73,18 @@ def write_bench_bag(path: Path, frames: int, objects: int = 2, seed: int = 0) ->
     return Path(path)
 
 
-def _run_once(bag: Path, out: Path, model, threads: int) -> dict:
-    from starmap_ros.bag.run import RunOptions, run_bag
+def _run_options(model, threads: int):
+    """The same offline-run options for the timed run and tune passes."""
+    from starmap_ros.bag.run import RunOptions
 
-    options = RunOptions(
-        model=str(model),
-        threads=threads,
-        overwrite=True,
-        progress=False,
-        image_topic=IMAGE_TOPIC,
-        detections_topic=DETECTIONS_TOPIC,
-    )
+    return RunOptions(model=str(model), threads=threads, overwrite=True, progress=False,
+                      image_topic=IMAGE_TOPIC, detections_topic=DETECTIONS_TOPIC)
+
+
+def _run_once(bag: Path, out: Path, model, threads: int) -> dict:
+    from starmap_ros.bag.run import run_bag
+
+    options = _run_options(model, threads)
     start = time.perf_counter()
     summary = run_bag(bag, out, None, options)
     wall = time.perf_counter() - start
@@ -99,17 +100,9 @@ def _run_once(bag: Path, out: Path, model, threads: int) -> dict:
 
 
 def _tune_once(bag: Path, out: Path, model, threads: int, param: str) -> dict:
-    from starmap_ros.bag.run import RunOptions
     from starmap_ros.bag.tune import tune_bag
 
-    options = RunOptions(
-        model=str(model),
-        threads=threads,
-        overwrite=True,
-        progress=False,
-        image_topic=IMAGE_TOPIC,
-        detections_topic=DETECTIONS_TOPIC,
-    )
+    options = _run_options(model, threads)
     gt_topics = {
         "pose_topic": GT_POSES,
         "keypoints_topic": GT_KEYPOINTS,

@@ -87,8 +87,8 @@ def test_config_checks_and_boxes_inside_the_image():
 
 @pytest.mark.slow
 def test_soak_smoke_run(tmp_path):
-    # A few seconds cannot show a leak (the allocator is still growing its pools), so the memory bound is
-    # loosened here; the 60 s run keeps the 5 % bound.
+    # A few seconds cannot show a leak (the allocator is still growing its pools), so the memory and latency
+    # bounds are loosened here; the 60 s run keeps the 5 % and 500 ms bounds.
     out = tmp_path / "soak"
     result = subprocess.run(
         [
@@ -105,6 +105,10 @@ def test_soak_smoke_run(tmp_path):
             str(out),
             "--max-rss-growth",
             "0.25",
+            # A seconds-long run on a busy 2-core CI machine sees start-up stalls; the latency bound of the
+            # real soak (500 ms p99 over 60 s, `make soak`) is checked there, not in this smoke run.
+            "--max-p99-ms",
+            "3000",
         ],
         capture_output=True,
         text=True,
