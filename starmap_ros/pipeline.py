@@ -28,7 +28,7 @@ import numpy as np
 
 from starmap_ros.crop import CropTransform, crop_transform_for_box, warp_crop
 from starmap_ros.decode import Keypoints, decode_batch
-from starmap_ros.detections import Boxes, validate_boxes
+from starmap_ros.detections import Boxes, box_drop_reasons, validate_boxes
 from starmap_ros.geometry import quaternion_from_matrix, view_to_optical
 from starmap_ros.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
 from starmap_ros.model_spec import ModelSpec
@@ -170,18 +170,6 @@ class PreparedCrops:
     dropped: dict[str, int] = field(default_factory=dict)
 
 
-def _rejection_reasons(boxes: Boxes, kept_indices, image_shape, min_size: float) -> dict[int, str]:
-    """Reason per dropped box: its own check, or "over_max_detections" when it passes alone."""
-    kept = set(int(i) for i in kept_indices)
-    reasons = {}
-    for index in range(len(boxes)):
-        if index in kept:
-            continue
-        _, alone, dropped = validate_boxes(boxes.subset([index]), image_shape, min_size, None)
-        reasons[index] = "over_max_detections" if alone.size else next(k for k, v in dropped.items() if v)
-    return reasons
-
-
 def _as_boxes(boxes) -> Boxes:
     if isinstance(boxes, Boxes):
         return boxes
@@ -239,8 +227,10 @@ class StarMapPipeline:
         crops = np.empty((len(transforms), size, size, 3), dtype=np.uint8)
         for i, transform in enumerate(transforms):
             warp_crop(img, transform, out=crops[i])  # one warpAffine straight into the batch, no copy
-        rejected = _rejection_reasons(all_boxes, kept_indices, img.shape, cfg.min_box_size) \
-            if len(kept) < len(all_boxes) else {}
+        # the per-box reasons come from the same rule validate_boxes applied (detections.box_drop_reasons)
+        rejected = {i: reason for i, reason in enumerate(box_drop_reasons(all_boxes, img.shape, cfg.min_box_size,
+                                                                          cfg.max_detections))
+                    if reason is not None} if len(kept) < len(all_boxes) else {}
         return PreparedCrops(self.spec.normalize(crops), all_boxes, transforms, kept, kept_indices, rejected,
                              dropped)
 
