@@ -33,14 +33,18 @@ samples: venv
 
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md).
 DATA := data/synthetic/default
-RUN ?= runs/cpu_small
+BASE_RUN := runs/cpu_small
+RUN ?= runs/cpu_small_ft
 MODEL := starmap_ros/models/starmap_default.onnx
 data: venv
 	$(PY) -m training.synthetic.generate --out $(DATA) --train 20000 --val 500 --test 1000 --novel 1000 \
 		--size 256 --seed 0 --workers 2
 train: data
-	$(PY) -m training.train --data $(DATA) --out $(RUN) --preset cpu_small --time-budget-minutes 90 \
+	$(PY) -m training.train --data $(DATA) --out $(BASE_RUN) --preset cpu_small --time-budget-minutes 90 \
 		--stage-fractions 0.2,0.2,0.6 --batch-size 16 --workers 2 --threads 2 --lr-drop-at 0.8 --seed 0 --no-progress
+	$(PY) -m training.train --data $(DATA) --out $(RUN) --preset cpu_small --init-from $(BASE_RUN)/last.pt \
+		--start-stage 3 --time-budget-minutes 100 --stage-fractions 0,0,1 --batch-size 16 --workers 2 --threads 2 \
+		--lr-drop-at 0.75 --seed 1 --no-progress
 model: venv
 	$(PY) -m training.export --checkpoint $(RUN)/last.pt --out $(MODEL)
 	$(PY) -m training.quantize --model $(MODEL) --data $(DATA) --out $(MODEL:.onnx=_int8.onnx)
@@ -52,7 +56,7 @@ model: venv
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--limitation "Below the aim: the canview channel is the bottleneck (Table 4: ground-truth starmap plus \
 predicted canview and depth is no better than all predicted; ground-truth canview brings the error to a few \
-degrees). 90 CPU minutes with the 0.42 M-parameter preset were not enough; train longer, on a GPU, or a larger preset." \
+degrees). The CPU budget above with the 0.42 M-parameter preset was not enough; train longer, on a GPU, or a larger preset." \
 		--limitation "Trained and evaluated on procedural synthetic objects only; accuracy on real images is unmeasured." \
 		--limitation "Rotationally symmetric categories (bottle, tables, boxes) are ambiguous in azimuth by construction." \
 		--limitation "The rotation is the crop's view-frame rotation (weak perspective): objects far off the optical axis \

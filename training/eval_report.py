@@ -91,6 +91,18 @@ def ablation_table_lines(split: dict[str, Any]) -> list[str]:
     return _table(header, rows)
 
 
+def channel_table_lines(split: dict[str, Any]) -> list[str]:
+    """Canview / depth errors at the ground-truth keypoint cells (absent in reports written before them)."""
+    channels = split.get("channels")
+    if not channels:
+        return []
+    header = ["channel", "cells", "RMSE", "ground-truth std", "correlation"]
+    rows = [[name, str(m["n"]), _f(m["rmse"]), _f(m["gt_std"]), _f(m["correlation"])] for name, m in channels.items()]
+    return ["### Regressed channels at the ground-truth keypoints", "",
+            "Canview in object units (largest side 1), depth in crop-side units; an RMSE near the ground-truth "
+            "std (correlation near 0) means that channel is not learned.", "", *_table(header, rows), ""]
+
+
 def markdown(report: dict[str, Any]) -> str:
     config = report["config"]
     lines = [
@@ -126,6 +138,7 @@ def markdown(report: dict[str, Any]) -> str:
             "",
             *ablation_table_lines(split),
             "",
+            *channel_table_lines(split),
         ]
     return "\n".join(lines)
 

@@ -12,7 +12,9 @@ Every object of a split is cropped and normalised as the node does (``starmap_ro
   left out) beside it;
 - Table 4: the same with predicted channels replaced by ground truth (``training.targets``): GT starmap,
   GT starmap + canview, GT starmap + depth, and all GT (a check of the conventions: near 0 error);
-- Table 5: the same tables on the ``novel`` split (categories held out of training).
+- Table 5: the same tables on the ``novel`` split (categories held out of training);
+- channel errors: RMSE and correlation of canview x/y/z and depth at the ground-truth keypoint cells
+  (``training.channel_errors``), which tell which channel limits the viewpoint.
 
 ``--flip-test`` averages each output with that of the mirrored crop (mirrored back, canview x negated).
 Written to ``--out``: ``report.md``, ``report.json``, ``objects.jsonl`` (per-object errors) and PNG plots.
@@ -37,6 +39,7 @@ from starmap_ros.keypoint_ids import Template, assign_keypoint_ids, load_templat
 from starmap_ros.metrics import pck_learned, pck_oracle, pck_table, rotation_metrics
 from starmap_ros.model_spec import ModelSpec
 from starmap_ros.viewpoint import METHODS, solve_viewpoint
+from training.channel_errors import channel_error_summary, channel_samples
 from training.dataset import load_rgb
 from training.records import SampleRecord, read_records
 from training.targets import TargetConfig, make_targets
@@ -148,6 +151,7 @@ def rotation_errors(output: np.ndarray, gt_rotation: np.ndarray, config: EvalCon
 def evaluate_object(
     output: np.ndarray,
     target: np.ndarray,
+    mask: np.ndarray,
     record: SampleRecord,
     transform: CropTransform,
     template: Template | None,
@@ -168,23 +172,25 @@ def evaluate_object(
         "image": record.image_path,
         "errors": errors,
         "pck": counts,
+        "channels": channel_samples(output, target, mask),
         "viewpoint_valid": bool(record.extra.get("viewpoint_annotated", True)),
     }
 
 
 def prepare(
     record: SampleRecord, root: str, spec: ModelSpec, config: EvalConfig
-) -> tuple[np.ndarray, np.ndarray, CropTransform]:
-    """The node's crop (S, S, 3) uint8 RGB, the ground-truth target (5, G, G) and the crop transform."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, CropTransform]:
+    """The node's crop (S, S, 3) uint8 RGB, the ground-truth target and mask (5, G, G) and the crop transform."""
     path = record.image_path if os.path.isabs(record.image_path) else os.path.join(root, record.image_path)
     image = load_rgb(path)
     transform = crop_transform_for_box(record.box, spec.input_size, config.crop_scale, image_shape=image.shape)
     arrays = record.arrays()
     target_config = TargetConfig(spec.input_size, spec.output_size, config.sigma, config.crop_scale)
-    target, _ = make_targets(
-        arrays["xy"], arrays["visible"], arrays["canonical"], arrays["depth_px"], transform, target_config
+    target, mask = make_targets(
+        arrays["xy"], arrays["visible"], arrays["canonical"], arrays["depth_px"], transform, target_config,
+        depth_valid=bool(record.extra.get("viewpoint_annotated", True)),
     )
-    return warp_crop(image, transform), target, transform
+    return warp_crop(image, transform), target, mask, transform
 
 
 def evaluate_records(
@@ -205,9 +211,9 @@ def evaluate_records(
         prepared = [prepare(r, root, spec, config) for r in chunk]
         batch = spec.normalize(np.stack([p[0] for p in prepared]))
         outputs = predict(predictor, batch, config.flip_test)
-        for record, output, (_, target, transform) in zip(chunk, outputs, prepared):
+        for record, output, (_, target, mask, transform) in zip(chunk, outputs, prepared):
             template = templates.get(record.category)
-            results.append(evaluate_object(output, target, record, transform, template, config))
+            results.append(evaluate_object(output, target, mask, record, transform, template, config))
     return results
 
 
@@ -251,6 +257,7 @@ def summarize(objects: list[dict]) -> dict[str, Any]:
         "categories": sorted({o["category"] for o in objects}),
         "rotation": {key: rotation_summary(objects, key) for key in keys},
         "pck": pck_summary(objects),
+        "channels": channel_error_summary(objects),
     }
 
 

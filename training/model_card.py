@@ -6,7 +6,8 @@
 Sources: the run directory (``config.json``: preset, loss, optimiser and the exact training command;
 ``summary.json``: steps and wall time; ``train_log.csv``), the data cache's ``manifest.json`` (generator
 configuration and split sizes), and the ``report.md`` / ``report.json`` that ``python -m training.evaluate``
-wrote for the FP32 and INT8 models (tables and latency). Nothing in the card is typed in by hand.
+wrote for the FP32 and INT8 models (tables and latency). Nothing in the card is typed in by hand. A run
+started with ``--init-from`` (fine-tuning) is listed after the runs it descends from, with the total wall time.
 """
 
 from __future__ import annotations
@@ -60,29 +61,68 @@ def _aim_lines(report: dict[str, Any]) -> list[str]:
             f"{acc:.3f}, MedErr {med:.1f} deg: **{'met' if met else 'not met'}**."]
 
 
-def _training_lines(run: str) -> list[str]:
+def run_chain(run: str) -> list[str]:
+    """The run directories that led to ``run``, first run first: each ``--init-from`` points at its parent's."""
+    chain = [os.path.normpath(run)]
+    while True:
+        parent = _load_json(os.path.join(chain[0], "config.json"))["train"].get("init_from")
+        if not parent:
+            return chain
+        parent_run = os.path.normpath(os.path.dirname(parent))
+        if parent_run in chain:
+            raise SystemExit(f"--run {run}: the --init-from chain loops at {parent_run}")
+        chain.insert(0, parent_run)
+
+
+def _curriculum_line(train: dict[str, Any]) -> str:
+    budget = (f"stage shares {train.get('stage_fractions')} of a {train.get('time_budget_minutes')} min wall-clock "
+              "budget" if train.get("time_budget_minutes") else
+              f"stage steps {train.get('stage_steps')} / epochs {train.get('stage_epochs')}")
+    if train.get("init_from"):
+        return (f"- Fine-tuning: weights of `{train['init_from']}`, fresh optimiser and schedule, starting in stage "
+                f"{train.get('start_stage', 1)}; {budget}.")
+    return f"- Curriculum: stage 1 starmap, stage 2 + canview, stage 3 + depth; {budget}."
+
+
+def _run_lines(run: str) -> tuple[list[str], float]:
+    """The card's lines of one run and its wall time (s)."""
     config = _load_json(os.path.join(run, "config.json"))
     summary = _load_json(os.path.join(run, "summary.json"))
-    train, model, loss = config["train"], config["model"], config["loss"]
-    lines = [
-        f"- Preset `{train['preset']}`: {json.dumps(model)}",
-        f"- Loss weights {json.dumps(loss)}; heatmap sigma {train.get('sigma') or 'default (1.75 at 64, scaled)'}"
-        f" grid px; RMSprop lr {train['lr']}, batch {train['batch_size']}, lr x{train['lr_drop_factor']} after "
-        f"{train['lr_drop_at']} of the last stage; augmentation {'off' if train['no_augment'] else 'on'}.",
-        f"- Curriculum: stage 1 starmap, stage 2 + canview, stage 3 + depth; stage shares "
-        f"{train.get('stage_fractions')} of a {train.get('time_budget_minutes')} min wall-clock budget.",
-        f"- Command: `{train['command']}` (torch {train.get('torch')}, world size {train.get('world_size')}).",
-    ]
+    train, loss = config["train"], config["loss"]
+    wall_s = float(summary.get("wall_time_s", 0.0))
     metrics = summary.get("metrics", {})
     steps = int(summary.get("progress", {}).get("step", 0))
     crops = steps * int(train["batch_size"]) * int(train.get("world_size") or 1)
     epochs = crops / max(int(config.get("steps_per_epoch", 0)) * int(train["batch_size"]), 1)
-    lines.append(f"- Trained {steps} steps ({crops} crops, {epochs:.1f} epochs) in "
-                 f"{float(summary.get('wall_time_s', 0.0)) / 60:.1f} min wall time on the CPU "
-                 f"(`{os.path.join(run, 'summary.json')}`; loss curves in `train_log.csv`, `val_log.csv`).")
-    lines.append(f"- Final validation ({metrics.get('n')} val crops, depth solver): Acc@pi/6 "
-                 f"{float(metrics.get('acc_pi6', float('nan'))):.3f}, MedErr "
-                 f"{float(metrics.get('med_err_deg', float('nan'))):.1f} deg.")
+    lines = [
+        f"- Loss weights {json.dumps(loss)}; heatmap sigma {train.get('sigma') or 'default (1.75 at 64, scaled)'}"
+        f" grid px; RMSprop lr {train['lr']}, batch {train['batch_size']}, lr x{train['lr_drop_factor']} after "
+        f"{train['lr_drop_at']} of the last stage; augmentation {'off' if train['no_augment'] else 'on'}.",
+        _curriculum_line(train),
+        f"- Command: `{train['command']}` (torch {train.get('torch')}, world size {train.get('world_size')}).",
+        f"- Trained {steps} steps ({crops} crops, {epochs:.1f} epochs) in {wall_s / 60:.1f} min wall time on the CPU "
+        f"(`{os.path.join(run, 'summary.json')}`; loss curves in `train_log.csv`, `val_log.csv`).",
+        f"- Final validation ({metrics.get('n')} val crops, depth solver): Acc@pi/6 "
+        f"{float(metrics.get('acc_pi6', float('nan'))):.3f}, MedErr "
+        f"{float(metrics.get('med_err_deg', float('nan'))):.1f} deg.",
+    ]
+    return lines, wall_s
+
+
+def _training_lines(run: str) -> list[str]:
+    chain = run_chain(run)
+    model = _load_json(os.path.join(run, "config.json"))["model"]
+    preset = _load_json(os.path.join(run, "config.json"))["train"]["preset"]
+    lines = [f"- Preset `{preset}`: {json.dumps(model)}"]
+    total_s = 0.0
+    for i, part in enumerate(chain, start=1):
+        part_lines, wall_s = _run_lines(part)
+        total_s += wall_s
+        if len(chain) > 1:
+            lines += ["", f"Run {i} of {len(chain)}: `{part}`", ""]
+        lines += part_lines
+    if len(chain) > 1:
+        lines += ["", f"Total training wall time over the {len(chain)} runs: {total_s / 60:.1f} min."]
     return lines
 
 

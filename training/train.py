@@ -7,6 +7,10 @@ supervised channels. Written to ``--out``: ``config.json``, ``train_log.csv`` (l
 interval), ``val_log.csv`` (validation loss, Acc@pi/6, MedErr), ``last.pt`` (periodic, and at the end),
 ``stage{1,2,3}.pt`` (each stage's end) and ``summary.json``.
 
+``--resume`` continues a stopped run (weights, optimiser, step, stage). ``--init-from CKPT --start-stage 3``
+starts a new run from a finished run's weights (fresh optimiser, step count and schedule), e.g. to train the
+shipped model longer; its ``config.json`` records the parent checkpoint so the model card can add up the chain.
+
 Under ``torchrun --nproc_per_node=K`` the model is wrapped in DistributedDataParallel (gloo on CPU, nccl on
 CUDA), each rank reads its share through a DistributedSampler, and only rank 0 writes files.
 """
@@ -119,6 +123,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
     p.add_argument("--seed", type=int, default=0, help="seed of the weights, sampling and augmentation")
     p.add_argument("--resume", default=None, help="checkpoint to continue from (model, optimiser, step, stage)")
+    p.add_argument(
+        "--init-from",
+        default=None,
+        help="checkpoint whose weights start a new run (fresh optimiser and schedule; fine-tuning a finished run)",
+    )
+    p.add_argument(
+        "--start-stage",
+        type=int,
+        default=1,
+        choices=(1, 2, 3),
+        help="curriculum stage a new run starts in (earlier stages are skipped, their channels kept; with --init-from)",
+    )
     p.add_argument("--log-every", type=int, default=20, help="steps per train_log.csv row")
     p.add_argument("--val-every", type=int, default=500, help="steps between validations (0: only at stage ends)")
     p.add_argument("--val-samples", type=int, default=256, help="validation crops per validation")
@@ -268,6 +284,9 @@ class Trainer:
         self._validated_step = -1
         if args.resume:
             self._restore(args.resume)
+        elif args.init_from:
+            self._initialise(args.init_from)
+            self.progress.stage = args.start_stage
         self.last_save = time.monotonic()
         self.train_log = self.val_log = None
         if ddp.is_main:
@@ -279,20 +298,29 @@ class Trainer:
                 self.val_log.drop_rows_after(self.progress.step)
             self._write_config()
 
-    def _restore(self, path: str) -> None:
+    def _load_weights(self, path: str, flag: str) -> dict[str, Any]:
+        """Load ``path`` (given as ``flag``) into the model after checking it was trained with this preset."""
         checkpoint = load_checkpoint(path)
         if ModelConfig.from_dict(checkpoint["model_config"]) != self.config:
             raise ValueError(
-                f"--resume {path}: its model config {checkpoint['model_config']} is not preset "
+                f"{flag} {path}: its model config {checkpoint['model_config']} is not preset "
                 f"{self.args.preset!r}; pass the preset it was trained with"
             )
         unwrap(self.model).load_state_dict(checkpoint["model"])
+        return checkpoint
+
+    def _restore(self, path: str) -> None:
+        checkpoint = self._load_weights(path, "--resume")
         if checkpoint.get("optimizer"):
             self.optimizer.load_state_dict(checkpoint["optimizer"])
         self.progress = Progress.from_dict(checkpoint["progress"])
         self.metrics = dict(checkpoint.get("metrics", {}))
         if self.metrics.get("step") == self.progress.step:
             self._validated_step = self.progress.step  # the checkpoint's step was validated already
+
+    def _initialise(self, path: str) -> None:
+        """Weights only from ``path``: the run's optimiser, step counter and schedule start afresh."""
+        self._load_weights(path, "--init-from")
 
     def train_config(self) -> dict[str, Any]:
         """The CLI arguments and run facts as plain JSON data (what checkpoints and model metadata carry)."""
@@ -430,6 +458,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args.command = shlex.join(["python", "-m", "training.train", *argv])  # recorded for the model card
     if args.batch_size < 1 or args.workers < 0 or args.log_every < 1:
         raise SystemExit("--batch-size and --log-every must be >= 1 and --workers >= 0")
+    if args.resume and args.init_from:
+        raise SystemExit("--resume continues a run, --init-from starts a new one from its weights: pass one")
+    if args.start_stage > 1 and not args.init_from:
+        raise SystemExit(f"--start-stage {args.start_stage} skips stages: pass --init-from with a trained checkpoint")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     ddp, device = setup_distributed(args.device)

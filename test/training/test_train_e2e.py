@@ -20,6 +20,7 @@ from training.evaluate import main as evaluate_main
 from training.export import main as export_main
 from training.hourglass import StackedHourglass
 from training.losses import LossConfig
+from training.model_card import _training_lines, run_chain
 from training.presets import get_preset
 from training.records import SampleRecord, Viewpoint, write_records
 from training.train import main as train_main
@@ -107,11 +108,13 @@ def test_train_export_evaluate(cache, tmp_path):
     overall = test["rotation"]["predicted/depth"]["overall"]
     assert 0.0 <= overall["acc_pi6"] <= 1.0 and 0.0 <= overall["med_err_deg"] <= 180.0
     assert 0.0 <= test["pck"]["oracle"]["mean"] <= 1.0
+    assert test["channels"]["canview_z"]["n"] > 0 and test["channels"]["depth"]["rmse"] >= 0.0
     # All channels from ground truth: the conventions of targets, decode and solver agree (grid 16 here).
     assert test["rotation"]["gt_all/depth"]["overall"]["med_err_deg"] < 8.0
     with open(os.path.join(report_dir, "report.md")) as f:
         text = f.read()
     assert "Table 1" in text and "Table 2" in text and "Table 4" in text and "novel categories" in text
+    assert "Regressed channels at the ground-truth keypoints" in text
 
 
 def test_checkpoint_round_trip_and_resume(cache, tmp_path):
@@ -132,6 +135,35 @@ def test_checkpoint_round_trip_and_resume(cache, tmp_path):
     with pytest.raises(ValueError, match="preset"):
         train_main(["--data", cache, "--out", run, "--preset", "cpu_small", "--stage-steps", "1,1,1",
                     "--workers", "0", "--batch-size", "4", "--resume", os.path.join(run, "last.pt")])
+
+
+def test_init_from_fine_tunes_in_the_last_stage(cache, tmp_path):
+    parent = str(tmp_path / "parent")
+    train_main(_train_args(cache, parent, "2,2,2"))
+    parent_weights = load_checkpoint(os.path.join(parent, "last.pt"))["model"]
+    child = str(tmp_path / "child")
+    summary = train_main(_train_args(cache, child, "0,0,4", "--init-from", os.path.join(parent, "last.pt"),
+                                     "--start-stage", "3", "--val-every", "0"))
+    # A new run: its own step count, straight into stage 3, channels 1-4 kept (not zeroed), weights moved on.
+    assert summary["progress"]["step"] == 4 and summary["progress"]["stage"] == 3
+    with open(os.path.join(child, "train_log.csv")) as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["stage"]) for r in rows] == [3, 3]
+    assert not os.path.exists(os.path.join(child, "stage2.pt"))
+    child_weights = load_checkpoint(os.path.join(child, "last.pt"))["model"]
+    head = next(k for k in parent_weights if k.startswith("heads.") and k.endswith("weight"))
+    assert torch.count_nonzero(child_weights[head][1:]) > 0
+    assert any(not torch.equal(parent_weights[k], child_weights[k]) for k in parent_weights)
+    # The model card adds up the chain: both runs, parent first, and their total wall time.
+    assert run_chain(child) == [os.path.normpath(parent), os.path.normpath(child)]
+    text = "\n".join(_training_lines(child))
+    assert "Run 1 of 2" in text and "Run 2 of 2" in text and "Fine-tuning: weights of" in text
+    assert "Total training wall time over the 2 runs" in text
+    with pytest.raises(SystemExit):
+        train_main(_train_args(cache, child, "0,0,1", "--start-stage", "3"))
+    with pytest.raises(SystemExit):
+        train_main(_train_args(cache, child, "0,0,1", "--init-from", os.path.join(parent, "last.pt"),
+                               "--resume", os.path.join(parent, "last.pt")))
 
 
 def test_time_budget_runs_all_stages(cache, tmp_path):
