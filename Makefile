@@ -55,8 +55,10 @@ model: venv
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--limitation "Below the aim: the canview channel is the bottleneck (Table 4: ground-truth starmap plus \
-predicted canview and depth is no better than all predicted; ground-truth canview brings the error to a few \
-degrees). The CPU budget above with the 0.42 M-parameter preset was not enough; train longer, on a GPU, or a larger preset." \
+predicted canview and depth is barely better than all predicted; ground-truth canview brings the error to a few \
+degrees). Its horizontal axes x and y are learned far worse than the vertical z (channel table: the network often \
+cannot tell an object's front from its back or left from right). Validation accuracy still rose when the second run \
+ended: the CPU budget above with the 0.42 M-parameter preset was not enough; train longer, on a GPU, or a larger preset." \
 		--limitation "Trained and evaluated on procedural synthetic objects only; accuracy on real images is unmeasured." \
 		--limitation "Rotationally symmetric categories (bottle, tables, boxes) are ambiguous in azimuth by construction." \
 		--limitation "The rotation is the crop's view-frame rotation (weak perspective): objects far off the optical axis \
@@ -79,9 +81,12 @@ demo: venv
 	$(PY) -m starmap_ros.bag.demo_report --bag $(DEMO)/demo_bag --run $(DEMO)/run --tune $(DEMO)/tune --out reports/demo
 
 ## make soak: drive the real node over DDS with 640x480 images at 30 Hz, 5 boxes each; report in reports/soak/.
+## SOAK_SECONDS, SOAK_RATE (frames/s) and SOAK_OUT override, e.g. make soak SOAK_RATE=10 SOAK_OUT=reports/soak_10hz
 SOAK_SECONDS ?= 60
+SOAK_RATE ?= 30
+SOAK_OUT ?= reports/soak
 soak: venv
-	$(PY) -m starmap_ros.tools.soak --seconds $(SOAK_SECONDS) --out reports/soak
+	$(PY) -m starmap_ros.tools.soak --seconds $(SOAK_SECONDS) --rate $(SOAK_RATE) --out $(SOAK_OUT)
 
 clean:
 	rm -rf build install log .pytest_cache .ruff_cache
