@@ -57,8 +57,9 @@ model: venv
 		--limitation "Below the aim: the canview channel is the bottleneck (Table 4: ground-truth starmap plus \
 predicted canview and depth is barely better than all predicted; ground-truth canview brings the error to a few \
 degrees). Its horizontal axes x and y are learned far worse than the vertical z (channel table: the network often \
-cannot tell an object's front from its back or left from right). Validation accuracy still rose when the second run \
-ended: the CPU budget above with the 0.42 M-parameter preset was not enough; train longer, on a GPU, or a larger preset." \
+cannot tell an object's front from its back or left from right). The second (fine-tuning) run lifted the final \
+validation accuracy well above the first's, then levelled off at its low learning rate: the CPU budget above with the \
+0.42 M-parameter preset was not enough; train longer, on a GPU, or a larger preset." \
 		--limitation "Trained and evaluated on procedural synthetic objects only; accuracy on real images is unmeasured." \
 		--limitation "Rotationally symmetric categories (bottle, tables, boxes) are ambiguous in azimuth by construction." \
 		--limitation "The rotation is the crop's view-frame rotation (weak perspective): objects far off the optical axis \
