@@ -1,6 +1,6 @@
 """A node that does nothing: the floor under the node-overhead figure (``python -m bench.echo_node``).
 
-It subscribes ``image`` and ``detections`` as ``starmap_node`` does (sensor-data QoS, a MultiThreadedExecutor)
+It subscribes ``image`` and ``detections`` as ``starmap_node`` does (sensor-data QoS, a SingleThreadedExecutor)
 and answers every image at once with an empty ``~/poses`` PoseArray carrying the image's header, under the
 node name ``starmap_node``, so the node-overhead client times it exactly like the real node: what remains is
 rclpy and DDS moving a 640x480 image in and a message out.
@@ -15,7 +15,7 @@ import sys
 def main(argv=None) -> int:
     import rclpy
     from geometry_msgs.msg import PoseArray
-    from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
     from rclpy.qos import QoSProfile, qos_profile_sensor_data
     from sensor_msgs.msg import Image, PointCloud2
 
@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     node.create_subscription(Image, "image", lambda msg: publisher.publish(PoseArray(header=msg.header)),
                              qos_profile_sensor_data)
     node.create_subscription(PointCloud2, "detections", lambda msg: None, qos_profile_sensor_data)
-    executor = MultiThreadedExecutor(num_threads=3)
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
         executor.spin()

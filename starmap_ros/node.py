@@ -12,10 +12,12 @@ Topics (relative names, so namespaces and remapping work):
   ``~/debug_image`` (built only when subscribed or asked for), ``/diagnostics``. See result_messages for the
   position convention.
 
-Threads: subscriptions run in one callback group of a MultiThreadedExecutor and only pair messages (the
-synchroniser's lock is held just for that) and put the pair in a LatestFrameSlot; a separate worker thread
-takes the newest frame and runs the pipeline (ONNX Runtime releases the GIL), so parameters, diagnostics and
-the inputs stay live during inference and frames arriving meanwhile replace each other (counted).
+Threads: a SingleThreadedExecutor runs the subscriptions, the parameter callbacks and the diagnostics timer,
+all short: the subscriptions only pair messages (the synchroniser's lock is held just for that) and put the
+pair in a LatestFrameSlot. A separate worker thread takes the newest frame and runs the pipeline (ONNX Runtime
+releases the GIL), so parameters, diagnostics and the inputs stay live during inference and frames arriving
+meanwhile replace each other (counted). One executor thread, not a MultiThreadedExecutor: on 2 cores that
+executor's own Python wait loop took the GIL from the worker and lost half the frames at 30 Hz (make soak).
 
 Stamps: an image or detection set stamped 0 or more than MAX_FUTURE_STAMP_S ahead of the node's clock is
 dropped with a warning (one such pair would make every later message stale); a stamp STAMP_JUMP_S (or twice
@@ -35,7 +37,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import InvalidParameterTypeException, ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_policy_name_from_kind, qos_profile_sensor_data
@@ -416,7 +418,7 @@ def main(args=None) -> int:
     node, executor, status = None, None, 0
     try:
         node = StarMapNode()
-        executor = MultiThreadedExecutor(num_threads=3)
+        executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
     except StartupError as error:
