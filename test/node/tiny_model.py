@@ -21,73 +21,42 @@ import time
 from pathlib import Path
 
 import numpy as np
-import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from starmap_ros.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
+from starmap_ros.tools.tiny_model import BOX_TEMPLATES, MIX_WEIGHTS, finish_model, pooled_model, save_model
 
 #: Default 1x1 mixing: starmap = pooled red; canview = (red, green, blue) scaled; depth = green - blue.
-DEFAULT_WEIGHTS = np.array([
-    [0.5, 0.0, 0.0],
-    [0.2, 0.0, 0.0],
-    [0.0, 0.2, 0.0],
-    [0.0, 0.0, 0.2],
-    [0.0, 0.1, -0.1],
-], dtype=np.float32)
-DEFAULT_BIAS = np.array([0.0, 0.0, 0.0, 0.0, 0.0], dtype=np.float32)
-
+DEFAULT_WEIGHTS = MIX_WEIGHTS
+DEFAULT_BIAS = np.zeros(5, dtype=np.float32)
 #: A category template so keypoint ids can be assigned ("box": the 8 corners of the unit cube / 2).
-BOX_TEMPLATE = {"categories": {"box": {
-    "names": [f"corner_{i}" for i in range(8)],
-    "points": [[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)],
-}}}
+BOX_TEMPLATE = BOX_TEMPLATES
 
 
 def _io(batch, channels: int, size: int, name: str):
     return helper.make_tensor_value_info(name, TensorProto.FLOAT, [batch, channels, size, size])
 
 
-def _save(graph, path: Path, spec: ModelSpec | None, extra_metadata: dict | None) -> Path:
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    metadata = dict(spec.to_metadata()) if spec is not None else {}
-    metadata.update(extra_metadata or {})
-    helper.set_model_props(model, metadata)
-    onnx.checker.check_model(model)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    onnx.save(model, str(path))
-    return path
-
-
 def build_tiny_model(path, input_size: int = 64, output_size: int = 16, weights=None, bias=None,
                      batch="N", templates: dict | None = None, with_metadata: bool = True,
                      input_name: str = INPUT_NAME, output_name: str = OUTPUT_NAME,
                      metadata_output_size: int | None = None, extra_metadata: dict | None = None) -> Path:
-    """Write the pooled-1x1 model to ``path`` and return the path.
+    """Write the pooled-1x1 model (``starmap_ros.tools.tiny_model.pooled_model``) to ``path``; returns the path.
 
     batch: "N" (dynamic batch) or an int (fixed). The other arguments exist to build broken models for the
     loader's tests: other tensor names, no metadata, or metadata that disagrees with the graph.
     """
     if input_size % output_size:
         raise ValueError(f"input_size {input_size} must be a multiple of output_size {output_size}")
-    stride = input_size // output_size
-    w = np.asarray(DEFAULT_WEIGHTS if weights is None else weights, dtype=np.float32).reshape(5, 3, 1, 1)
-    b = np.asarray(DEFAULT_BIAS if bias is None else bias, dtype=np.float32).reshape(5)
-    nodes = [
-        helper.make_node("AveragePool", [input_name], ["pooled"], kernel_shape=[stride, stride],
-                         strides=[stride, stride]),
-        helper.make_node("Conv", ["pooled", "w", "b"], [output_name], kernel_shape=[1, 1]),
-    ]
-    graph = helper.make_graph(nodes, "starmap_tiny", [_io(batch, 3, input_size, input_name)],
-                              [_io(batch, 5, output_size, output_name)],
-                              initializer=[numpy_helper.from_array(w, "w"), numpy_helper.from_array(b, "b")])
-    spec = None
+    metadata = {}
     if with_metadata:
         spec = ModelSpec(input_size=input_size, output_size=metadata_output_size or output_size,
                          config_json=json.dumps({"preset": "tiny-test"}),
                          templates_json=json.dumps(BOX_TEMPLATE if templates is None else templates))
-    return _save(graph, path, spec, extra_metadata)
+        metadata = dict(spec.to_metadata())
+    metadata.update(extra_metadata or {})
+    model = pooled_model(input_size, output_size, weights, bias, batch, input_name, output_name, metadata)
+    return save_model(model, path)
 
 
 def tiny_model_reference(batch: np.ndarray, output_size: int = 16, weights=None, bias=None) -> np.ndarray:
@@ -132,7 +101,7 @@ def build_conv_model(path, input_size: int = 256, output_size: int = 64, width: 
     spec = ModelSpec(input_size=input_size, output_size=output_size,
                      config_json=json.dumps({"preset": f"conv-{width}x{depth}"}),
                      templates_json=json.dumps(BOX_TEMPLATE))
-    return _save(graph, path, spec, None)
+    return save_model(finish_model(graph, spec.to_metadata()), path)
 
 
 def conv_model_gflops(input_size: int = 256, output_size: int = 64, width: int = 128, depth: int = 4
