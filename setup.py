@@ -39,7 +39,7 @@ setup(
     zip_safe=True,
     entry_points={
         "console_scripts": [
-            "starmap_node = starmap_ros.node:main",
+            "starmap_node = starmap_ros.ros.node:main",
             "starmap-bag = starmap_ros.bag.cli:main",
         ],
     },

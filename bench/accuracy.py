@@ -11,7 +11,7 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from starmap_ros.node_params import int8_sibling
+from starmap_ros.ros.parameters import int8_sibling
 
 SHIPPED = Path(__file__).resolve().parents[1] / "starmap_ros" / "models" / "starmap_default.onnx"
 
@@ -46,7 +46,7 @@ def _preset_of(model: Path) -> str:
     """The preset name whose architecture the model's training config records ("shipped" if none matches)."""
     import onnx
 
-    from starmap_ros.model_spec import ModelSpec
+    from starmap_ros.runtime.model_spec import ModelSpec
     from training.presets import PRESETS
 
     metadata = {p.key: p.value for p in onnx.load(str(model), load_external_data=False).metadata_props}

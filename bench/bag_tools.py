@@ -21,7 +21,7 @@ import numpy as np
 
 from bench.models import BENCH_CATEGORY, BENCH_KEYPOINTS, image_like
 from bench.timing import summarize
-from starmap_ros.geometry import quaternion_from_matrix, rotation_from_viewpoint, view_to_optical
+from starmap_ros.core.geometry import quaternion_from_matrix, rotation_from_viewpoint, view_to_optical
 
 WIDTH, HEIGHT = 640, 480
 START_NS = 1_700_000_000_000_000_000
@@ -35,7 +35,7 @@ def write_bench_bag(path: Path, frames: int, objects: int = 2, seed: int = 0) ->
     """An mcap bag of ``frames`` frames with ``objects`` boxes each and ground truth for every box."""
     from starmap_ros.bag import messages
     from starmap_ros.bag.writer import BagWriter
-    from starmap_ros.vision_msgs_types import vision_msgs_typestore
+    from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
 
     rng = np.random.default_rng(seed)
     typestore = vision_msgs_typestore()

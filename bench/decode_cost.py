@@ -14,14 +14,14 @@ import numpy as np
 
 from bench.models import BENCH_CATEGORY, BENCH_KEYPOINTS, bench_templates_json
 from bench.timing import measure_interleaved, scaled, summarize
-from starmap_ros.crop import crop_transform_for_box
-from starmap_ros.decode import decode
-from starmap_ros.detections import Boxes
-from starmap_ros.geometry import rotation_from_viewpoint
-from starmap_ros.keypoint_ids import assign_keypoint_ids, templates_from_json
-from starmap_ros.model_spec import ModelSpec
-from starmap_ros.pipeline import DecodeConfig, StarMapPipeline
-from starmap_ros.viewpoint import solve_viewpoint
+from starmap_ros.core.boxes import Boxes
+from starmap_ros.core.crop import crop_transform_for_box
+from starmap_ros.core.decode import decode
+from starmap_ros.core.geometry import rotation_from_viewpoint
+from starmap_ros.core.keypoint_ids import assign_keypoint_ids, templates_from_json
+from starmap_ros.core.viewpoint import solve_viewpoint
+from starmap_ros.runtime.model_spec import ModelSpec
+from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
 
 
 def synthetic_output(

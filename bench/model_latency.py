@@ -14,8 +14,8 @@ import numpy as np
 
 from bench.models import BenchModel, random_crops
 from bench.timing import measure_interleaved, ratio, scaled, summarize
-from starmap_ros.inference import StarMapSession
-from starmap_ros.model_spec import ModelSpec
+from starmap_ros.runtime.model_spec import ModelSpec
+from starmap_ros.runtime.session import StarMapSession
 
 BACKENDS = ("torch_eager", "ort_fp32", "ort_int8", "ort_fp32_spin")
 

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from onnxruntime.quantization import CalibrationDataReader
 
-from starmap_ros.model_spec import INPUT_NAME, ModelSpec
+from starmap_ros.runtime.model_spec import INPUT_NAME, ModelSpec
 
 BENCH_CATEGORY = "chair"
 #: A chair-like spread of canonical keypoints (canonical units, largest side 1): the bench template.
@@ -106,7 +106,7 @@ def calibrate_starmap_head(model, size: int, seed: int, crops: int = 4, top: flo
     returns (a, b). ``model`` is a StackedHourglass in eval mode."""
     import torch
 
-    from starmap_ros.decode import find_peaks
+    from starmap_ros.core.decode import find_peaks
 
     x = torch.from_numpy(ModelSpec(size, size // 4).normalize(random_crops(crops, size, seed + 1000)))
     with torch.inference_mode():

@@ -1,6 +1,6 @@
 """Node overhead through the real rclpy node over DDS on loopback: everything but the model, per frame.
 
-The node runs as its own process (``python -m starmap_ros.node``, box-table detections, the package's Fast
+The node runs as its own process (``python -m starmap_ros.ros.node``, box-table detections, the package's Fast
 DDS profile: shared memory with a 16 MiB segment). This process publishes a 640x480 rgb8 image and its box
 table (1 or 8 boxes) with a fresh stamp, waits for the node's ``~/poses`` of that stamp, and only then sends
 the next frame, so frames never queue. Per frame:
@@ -31,11 +31,11 @@ import yaml
 
 from bench.models import BENCH_CATEGORY, image_like
 from bench.timing import summarize
-from starmap_ros.crop import crop_transform_for_box, warp_crop
-from starmap_ros.decode import find_peaks
-from starmap_ros.inference import StarMapSession
-from starmap_ros.pointcloud import BOX_TABLE_DTYPE
-from starmap_ros.ros_env import dds_environment
+from starmap_ros.core.crop import crop_transform_for_box, warp_crop
+from starmap_ros.core.decode import find_peaks
+from starmap_ros.ros.dds_env import dds_environment
+from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE
+from starmap_ros.runtime.session import StarMapSession
 
 REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 640, 480
@@ -121,7 +121,7 @@ class _Client:
 
     def send(self, image_msg, boxes: np.ndarray) -> int:
         """Publish the image and its box table with the current time as stamp; returns the stamp (ns)."""
-        from starmap_ros.pointcloud import structured_to_pointcloud2
+        from starmap_ros.ros.pointcloud import structured_to_pointcloud2
 
         now = time.time_ns()
         image_msg.header.stamp.sec, image_msg.header.stamp.nanosec = divmod(now, 1_000_000_000)
@@ -213,7 +213,7 @@ def _serving(module_args: list[str], domain_id: int, log: Path, image: np.ndarra
              ready_timeout_s: float):
     """Start ``python -m <module_args>`` and a client and wait for a first answer; yields (client, image
     message)."""
-    from starmap_ros.image_codec import array_to_image
+    from starmap_ros.ros.image_codec import array_to_image
 
     env = _set_dds_environment(domain_id)
     with open(log, "w", encoding="utf-8") as handle:
@@ -242,7 +242,7 @@ def measure_node_overhead(model_path, folder: Path, threads: int, frames: dict[i
     image, all_boxes = scene(max(frames))
     threshold, peaks = calibrated_threshold(model_path, image, all_boxes, threads)
     params = _params_file(folder, model_path, threads, threshold, precision)
-    args = ["starmap_ros.node", "--ros-args", "--params-file", str(params)]
+    args = ["starmap_ros.ros.node", "--ros-args", "--params-file", str(params)]
     log = folder / f"node_{Path(model_path).stem}.log"
     with _serving(args, domain_id, log, image, all_boxes[:1], ready_timeout_s) as (client, image_msg):
         blocks = {int(n): _block(client, image_msg, all_boxes[:n], count, 60.0)

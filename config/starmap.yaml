@@ -1,4 +1,4 @@
-# Parameters of starmap_node (starmap_ros/node_params.py declares them with descriptions and ranges; a test
+# Parameters of starmap_node (starmap_ros/ros/parameters.py declares them with descriptions and ranges; a test
 # checks that this file and the declarations agree). Floats must be written with a decimal point.
 # read-only = fixed at start; the others may change at run time (`ros2 param set`) from the next frame on.
 /**/starmap_node:

@@ -1,6 +1,6 @@
 """Training augmentation: crop scale / shift / in-plane rotation, horizontal flip, colour jitter (numpy only).
 
-Geometry: the augmented crop is still one ``starmap_ros.crop.CropTransform`` (one ``warpAffine``), with its
+Geometry: the augmented crop is still one ``starmap_ros.core.crop.CropTransform`` (one ``warpAffine``), with its
 centre shifted by ``shift * side``, its side multiplied by ``scale`` and its ``rotation`` increased by the
 sampled angle (radians; counter-clockwise as seen in the image). The crop module's contract gives the
 ground-truth rotation after it: ``R_crop = Rz(rotation) @ R`` (view frame, z toward the camera).
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starmap_ros.crop import CropTransform
-from starmap_ros.geometry import rot_z
+from starmap_ros.core.crop import CropTransform
+from starmap_ros.core.geometry import rot_z
 
 FLIP_X = np.diag([-1.0, 1.0, 1.0])
 

@@ -20,7 +20,7 @@ CHANNEL_NAMES = ("canview_x", "canview_y", "canview_z", "depth")
 def channel_samples(output: np.ndarray, target: np.ndarray, mask: np.ndarray) -> dict[str, list[list[float]]]:
     """Ground truth and prediction of channels 1-4 at the cells the target wrote.
 
-    output, target, mask: (5, G, G) in ``starmap_ros.model_spec.CHANNELS`` order (mask 1 where a keypoint's
+    output, target, mask: (5, G, G) in ``starmap_ros.runtime.model_spec.CHANNELS`` order (mask 1 where a keypoint's
     values are written). Returns {"gt": (K, 4), "pred": (K, 4)} as lists; depth is NaN where the mask has no
     depth (unannotated viewpoint).
     """

@@ -19,7 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from starmap_ros.keypoint_ids import load_templates
+from starmap_ros.core.keypoint_ids import load_templates
 from training.records import SPLITS, SampleRecord, read_records
 
 AXIS_COLORS_BGR = ((0, 0, 255), (0, 200, 0), (255, 80, 0))  # x red, y green, z blue

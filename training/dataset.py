@@ -1,9 +1,9 @@
 """The torch Dataset of StarMap training samples: crop, augment, normalise, and build targets.
 
 Each item is one ``SampleRecord`` (one object): the image is read with OpenCV (BGR -> RGB), cropped around
-the record's box with ``starmap_ros.crop`` (square, side ``crop_scale * max(w, h)``, one ``warpAffine``),
+the record's box with ``starmap_ros.core.crop`` (square, side ``crop_scale * max(w, h)``, one ``warpAffine``),
 optionally augmented (``training.augment``), normalised exactly as the runtime does
-(``starmap_ros.model_spec.ModelSpec.normalize``) and paired with its targets (``training.targets``).
+(``starmap_ros.runtime.model_spec.ModelSpec.normalize``) and paired with its targets (``training.targets``).
 Augmentation is deterministic per (seed, epoch, index): call ``set_epoch`` at the start of every epoch.
 """
 
@@ -17,8 +17,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from starmap_ros.crop import crop_transform_for_box, warp_crop
-from starmap_ros.model_spec import ModelSpec
+from starmap_ros.core.crop import crop_transform_for_box, warp_crop
+from starmap_ros.runtime.model_spec import ModelSpec
 from training.records import SampleRecord
 
 from .augment import IDENTITY, AugmentConfig, apply_color, augment_rotation, augment_transform, sample_augmentation

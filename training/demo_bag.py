@@ -32,8 +32,8 @@ import numpy as np
 
 from starmap_ros.bag import messages
 from starmap_ros.bag.writer import STORAGES, BagWriter
-from starmap_ros.geometry import quaternion_from_matrix, rot_z, view_to_optical
-from starmap_ros.vision_msgs_types import vision_msgs_typestore
+from starmap_ros.core.geometry import quaternion_from_matrix, rot_z, view_to_optical
+from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
 
 START_NS = 1_700_000_000_000_000_000
 MIN_BOX_PX = 8.0

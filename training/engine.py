@@ -23,9 +23,9 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from starmap_ros.geometry import rotation_error
-from starmap_ros.metrics import rotation_metrics
-from starmap_ros.viewpoint import estimate_rotation
+from starmap_ros.core.geometry import rotation_error
+from starmap_ros.core.metrics import rotation_metrics
+from starmap_ros.core.viewpoint import estimate_rotation
 from training.losses import TERM_NAMES, LossConfig, starmap_loss
 
 
@@ -270,7 +270,7 @@ def evaluate_loss(
     """Mean loss terms over (up to ``max_batches`` of) ``loader``, model in eval mode.
 
     With ``viewpoint_threshold`` (the peak threshold, 0.05 in the paper) the same pass also decodes every
-    output and adds ``starmap_ros.metrics.rotation_metrics`` (acc_pi6, med_err_deg, ...; depth solver).
+    output and adds ``starmap_ros.core.metrics.rotation_metrics`` (acc_pi6, med_err_deg, ...; depth solver).
     """
     was_training = model.training
     model.eval()

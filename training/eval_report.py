@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from starmap_ros.viewpoint import METHODS
+from starmap_ros.core.viewpoint import METHODS
 
 VARIANT_LABELS = {
     "predicted": "predicted (no GT)",

@@ -1,9 +1,9 @@
 """The paper's evaluation through the runtime core: ``python -m training.evaluate --model M --data DIR --out R``.
 
-Every object of a split is cropped and normalised as the node does (``starmap_ros.crop``,
-``ModelSpec.normalize``), run through ONNX Runtime (``starmap_ros.inference``; or a torch checkpoint with
-``--checkpoint``), decoded by ``starmap_ros.decode``, and scored with ``starmap_ros.viewpoint``,
-``starmap_ros.keypoint_ids`` and ``starmap_ros.metrics``. Figures (``eval_report`` writes them as tables):
+Every object of a split is cropped and normalised as the node does (``starmap_ros.core.crop``,
+``ModelSpec.normalize``), run through ONNX Runtime (``starmap_ros.runtime.session``; or a torch checkpoint with
+``--checkpoint``), decoded by ``starmap_ros.core.decode``, and scored with ``starmap_ros.core.viewpoint``,
+``starmap_ros.core.keypoint_ids`` and ``starmap_ros.core.metrics``. Figures (``eval_report`` writes them as tables):
 
 - Table 1: PCK@alpha (alpha = 0.1 of max(h, w) of the box, image pixels) per category, learned ids (nearest
   template point of the category, ``templates.json`` of the cache) and oracle ids;
@@ -32,13 +32,13 @@ from typing import Any
 
 import numpy as np
 
-from starmap_ros.crop import CropTransform, crop_transform_for_box, warp_crop
-from starmap_ros.decode import Keypoints, decode
-from starmap_ros.geometry import rotation_error
-from starmap_ros.keypoint_ids import Template, assign_keypoint_ids, load_templates, templates_from_json
-from starmap_ros.metrics import pck_learned, pck_oracle, pck_table, rotation_metrics
-from starmap_ros.model_spec import ModelSpec
-from starmap_ros.viewpoint import METHODS, solve_viewpoint
+from starmap_ros.core.crop import CropTransform, crop_transform_for_box, warp_crop
+from starmap_ros.core.decode import Keypoints, decode
+from starmap_ros.core.geometry import rotation_error
+from starmap_ros.core.keypoint_ids import Template, assign_keypoint_ids, load_templates, templates_from_json
+from starmap_ros.core.metrics import pck_learned, pck_oracle, pck_table, rotation_metrics
+from starmap_ros.core.viewpoint import METHODS, solve_viewpoint
+from starmap_ros.runtime.model_spec import ModelSpec
 from training.channel_errors import channel_error_summary, channel_samples
 from training.dataset import load_rgb
 from training.records import SampleRecord, read_records
@@ -74,7 +74,7 @@ class EvalConfig:
 
 
 def onnx_predictor(path: str, threads: int) -> tuple[Predictor, ModelSpec, Any]:
-    from starmap_ros.inference import StarMapSession
+    from starmap_ros.runtime.session import StarMapSession
 
     session = StarMapSession(path, threads=threads)
     return session.run, session.spec, session

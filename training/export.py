@@ -3,7 +3,7 @@
 ``python -m training.export --checkpoint runs/x/last.pt --out runs/x/model.onnx`` writes the last stack's
 output only: input ``image`` float32 (N, 3, S, S) normalised RGB, output ``starmap`` float32 (N, 5, G, G),
 N dynamic. The TorchScript exporter (``dynamo=False``, opset 17) is used; it needs no extra packages. The
-metadata (``starmap_ros.model_spec.ModelSpec``) carries input and output size, the normalisation, the channel
+metadata (``starmap_ros.runtime.model_spec.ModelSpec``) carries input and output size, the normalisation, the channel
 layout, the training config JSON (model, loss and CLI settings, progress, last validation figures) and the
 category templates JSON (``templates.json`` of the data cache) for keypoint ids.
 """
@@ -20,8 +20,8 @@ import numpy as np
 import onnx
 import torch
 
-from starmap_ros.keypoint_ids import load_templates, templates_to_json
-from starmap_ros.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
+from starmap_ros.core.keypoint_ids import load_templates, templates_to_json
+from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
 from training.checkpoint import load_checkpoint, model_from_checkpoint
 from training.hourglass import LastStack, StackedHourglass
 

@@ -1,8 +1,8 @@
 """The stacked Hourglass network (Newell et al. 2016) as StarMap uses it: 5 output channels, no activation.
 
-Shapes: input (N, 3, S, S) normalised RGB (``starmap_ros.model_spec.ModelSpec.normalize``), S =
+Shapes: input (N, 3, S, S) normalised RGB (``starmap_ros.runtime.model_spec.ModelSpec.normalize``), S =
 ``config.input_size``; every stack outputs (N, 5, G, G), G = S / 4, channels in the order of
-``starmap_ros.model_spec.CHANNELS`` (starmap, canview x, y, z, depth). ``StackedHourglass.forward``
+``starmap_ros.runtime.model_spec.CHANNELS`` (starmap, canview x, y, z, depth). ``StackedHourglass.forward``
 returns the list of per-stack outputs (intermediate supervision); ``LastStack`` wraps it to return only the
 last one, which is what is exported and what the node runs.
 """

@@ -1,7 +1,7 @@
 """Masked L2 loss over all stacks, with named terms and the 3-stage curriculum.
 
 Tensors: every stack's output and the target are (N, 5, G, G) in the channel order of
-``starmap_ros.model_spec.CHANNELS``; the mask is (N, 5, G, G), 1 at the keypoint pixels of channels 1-4 (its
+``starmap_ros.runtime.model_spec.CHANNELS``; the mask is (N, 5, G, G), 1 at the keypoint pixels of channels 1-4 (its
 channel 0 is ignored: the starmap counts at every pixel).
 
 Terms, each summed over the stacks (intermediate supervision):

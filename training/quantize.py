@@ -30,8 +30,8 @@ from onnxruntime.quantization import (
 )
 from onnxruntime.quantization.shape_inference import quant_pre_process
 
-from starmap_ros.crop import crop_transform_for_box, warp_crop
-from starmap_ros.model_spec import ModelSpec
+from starmap_ros.core.crop import crop_transform_for_box, warp_crop
+from starmap_ros.runtime.model_spec import ModelSpec
 from training.dataset import load_rgb
 from training.export import read_metadata, set_metadata
 from training.records import SampleRecord, read_records

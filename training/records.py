@@ -3,7 +3,7 @@
 A ``SampleRecord`` describes one object in one image. Units and frames:
 
 - pixels are 0-based image pixels, x = column (right), y = row (down), pixel centres at integers;
-- angles are radians (Pascal3D+ azimuth, elevation, in-plane theta; see ``starmap_ros.geometry``);
+- angles are radians (Pascal3D+ azimuth, elevation, in-plane theta; see ``starmap_ros.core.geometry``);
 - ``keypoints_3d`` are in the object's canonical frame (z up, front toward -y, centred, largest side 1);
 - ``keypoint_depth_px`` is each keypoint's view-frame z minus the object centre's, in image pixels at the
   object's distance (positive toward the camera); dividing by a crop side in pixels gives the depth channel.
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from starmap_ros.geometry import rotation_from_viewpoint
+from starmap_ros.core.geometry import rotation_from_viewpoint
 
 SPLITS = ("train", "val", "test", "novel")
 

@@ -1,7 +1,7 @@
 """StarMap training targets on the output grid (numpy only).
 
-For a crop (``starmap_ros.crop.CropTransform``, input ``S`` px, output grid ``G`` cells) the target is a
-(5, G, G) float32 map in the decoder's channel order (``starmap_ros.model_spec.CHANNELS``):
+For a crop (``starmap_ros.core.crop.CropTransform``, input ``S`` px, output grid ``G`` cells) the target is a
+(5, G, G) float32 map in the decoder's channel order (``starmap_ros.runtime.model_spec.CHANNELS``):
 
 - channel 0: one Gaussian (peak exactly 1, ``sigma`` in grid cells) per *visible* keypoint whose rounded
   grid cell lies inside the grid, centred on that cell; overlapping Gaussians combine by maximum. Centring
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starmap_ros.crop import CropTransform, crop_to_grid
+from starmap_ros.core.crop import CropTransform, crop_to_grid
 
 from .augment import flip_canonical, flip_crop_points
 

@@ -22,11 +22,11 @@ import numpy as np
 
 from starmap_ros.bag.reader import BagError, BagReader
 from starmap_ros.bag.report import metrics_table, tune_markdown
-from starmap_ros.image_codec import compressed_image_to_array, image_to_array
-from starmap_ros.pipeline import FrameResult, FrameTiming, ObjectResult
-from starmap_ros.pointcloud import pointcloud2_to_structured
-from starmap_ros.result_messages import draw_debug_image
-from starmap_ros.sync import stamp_to_ns
+from starmap_ros.ros.image_codec import compressed_image_to_array, image_to_array
+from starmap_ros.ros.pointcloud import pointcloud2_to_structured
+from starmap_ros.ros.result_messages import draw_debug_image
+from starmap_ros.runtime.input_gate import stamp_to_ns
+from starmap_ros.runtime.pipeline import FrameResult, FrameTiming, ObjectResult
 
 
 def _read_json(path: Path, made_by: str) -> dict:

@@ -13,7 +13,7 @@ Ground truth in a bag (as ``training.demo_bag`` writes it, and as users can reco
 Predictions and ground truth match by image stamp (nanoseconds) and detection index. A ground-truth object
 without a prediction (its frame was skipped, or the box was rejected) is a failure in every headline figure
 and is counted under ``unmatched``. Rotation errors use ``geometry.rotation_error`` (radians), metrics
-``starmap_ros.metrics`` (failures = error pi; the paper's variant without failures beside it).
+``starmap_ros.core.metrics`` (failures = error pi; the paper's variant without failures beside it).
 """
 
 from __future__ import annotations
@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros import metrics
 from starmap_ros.bag.reader import (
     DETECTION_ARRAY_TYPE,
     POINTCLOUD_TYPE,
@@ -33,10 +32,11 @@ from starmap_ros.bag.reader import (
     pointcloud_fields,
     select_detections_topic,
 )
-from starmap_ros.detections import boxes_from_box_table, boxes_from_detection2d_array
-from starmap_ros.geometry import matrix_from_quaternion, rotation_error
-from starmap_ros.pointcloud import pointcloud2_to_structured
-from starmap_ros.sync import stamp_to_ns
+from starmap_ros.core import metrics
+from starmap_ros.core.geometry import matrix_from_quaternion, rotation_error
+from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
+from starmap_ros.ros.pointcloud import pointcloud2_to_structured
+from starmap_ros.runtime.input_gate import stamp_to_ns
 
 POSE_ARRAY_TYPE = "geometry_msgs/msg/PoseArray"
 KEYPOINT_FIELDS = ("object_index", "keypoint_id", "u", "v", "score")

@@ -29,10 +29,11 @@ from starmap_ros.bag.reader import (
     BagReader,
     select_detections_topic,
 )
-from starmap_ros.detections import Boxes, boxes_from_box_table, boxes_from_detection2d_array
-from starmap_ros.image_codec import ImageConversionError, compressed_image_to_array, image_to_array
-from starmap_ros.result_messages import PinholeCamera
-from starmap_ros.sync import StampSynchronizer, stamp_to_ns
+from starmap_ros.core.boxes import Boxes
+from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
+from starmap_ros.ros.image_codec import ImageConversionError, compressed_image_to_array, image_to_array
+from starmap_ros.ros.result_messages import PinholeCamera
+from starmap_ros.runtime.input_gate import StampSynchronizer, stamp_to_ns
 
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 COMPRESSED_IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"

@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from starmap_ros.image_codec import array_to_image, compress_image
-from starmap_ros.pointcloud import BOX_TABLE_DTYPE, KEYPOINT_DTYPE, structured_to_pointcloud2
+from starmap_ros.ros.image_codec import array_to_image, compress_image
+from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE, KEYPOINT_DTYPE, structured_to_pointcloud2
 
 ZERO_QUATERNION = (0.0, 0.0, 0.0, 0.0)
 

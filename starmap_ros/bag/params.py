@@ -14,8 +14,8 @@ from pathlib import Path
 
 import yaml
 
-from starmap_ros.node_params import PARAMETER_NAMES, PARAMETERS, SPECS, NodeSettings
-from starmap_ros.ros_env import DEFAULT_CONFIG, find_package_file
+from starmap_ros.ros.parameters import PARAMETER_NAMES, PARAMETERS, SPECS, NodeSettings
+from starmap_ros.runtime.package_files import DEFAULT_CONFIG, find_package_file
 
 NODE_KEYS = ("starmap_node", "/starmap_node", "/**/starmap_node", "/**")
 

@@ -65,7 +65,7 @@ def use_package_profile() -> str | None:
         "FASTDDS_DEFAULT_PROFILES_FILE")
     if given:
         return given
-    from starmap_ros.ros_env import fastdds_profile_path
+    from starmap_ros.runtime.package_files import fastdds_profile_path
 
     try:
         path = str(fastdds_profile_path())

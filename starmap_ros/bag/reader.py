@@ -9,7 +9,7 @@ directory reader, raises ``BagError`` saying what to do instead. As a last guard
 topic that reports messages yields none.
 
 Messages are deserialised with a ROS 2 Jazzy typestore plus the vision_msgs definitions of
-``starmap_ros.vision_msgs_types`` (the bag's own definitions win where it carries them) plus whatever other
+``starmap_ros.ros.vision_msgs_types`` (the bag's own definitions win where it carries them) plus whatever other
 definitions the bag embeds. Timestamps are integer nanoseconds: ``log_time_ns`` is the bag's receive time;
 header stamps are read by the callers.
 """
@@ -20,8 +20,8 @@ import heapq
 from dataclasses import dataclass
 from pathlib import Path
 
-from starmap_ros.detections import BOX_TABLE_FIELDS
-from starmap_ros.vision_msgs_types import VISION_MSGS_DEFINITIONS
+from starmap_ros.ros.detection_messages import BOX_TABLE_FIELDS
+from starmap_ros.ros.vision_msgs_types import VISION_MSGS_DEFINITIONS
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 DETECTION_ARRAY_TYPE = "vision_msgs/msg/Detection2DArray"

@@ -27,9 +27,9 @@ from starmap_ros.bag.frames import FrameAccounting, choose_inputs, iter_frames
 from starmap_ros.bag.params import load_settings, settings_dict
 from starmap_ros.bag.reader import BagError, BagReader
 from starmap_ros.bag.writer import BagWriter, atomic_directory
-from starmap_ros.inference import ModelLoadError, StarMapSession
-from starmap_ros.pipeline import StarMapPipeline
-from starmap_ros.ros_env import resolve_model_path
+from starmap_ros.runtime.package_files import resolve_model_path
+from starmap_ros.runtime.pipeline import StarMapPipeline
+from starmap_ros.runtime.session import ModelLoadError, StarMapSession
 
 NODE_NAME = "starmap_node"
 OUTPUT_TYPES = {"keypoints": "sensor_msgs/msg/PointCloud2", "pose": "geometry_msgs/msg/PoseStamped",
@@ -104,7 +104,7 @@ def frame_messages(frame, result, settings, node_name: str = NODE_NAME) -> list[
     """(topic, CDR bytes) of everything the node publishes for one frame, in its publishing order."""
     from rclpy.serialization import serialize_message
 
-    from starmap_ros.result_messages import keypoints_message, pose_array_message, pose_stamped_messages
+    from starmap_ros.ros.result_messages import keypoints_message, pose_array_message, pose_stamped_messages
 
     header = _rclpy_header(frame.header)
     sizes = settings.object_size_map

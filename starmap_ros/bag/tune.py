@@ -29,9 +29,9 @@ from starmap_ros.bag.params import ParamsError, default_params_path, load_settin
 from starmap_ros.bag.reader import BagError, BagReader
 from starmap_ros.bag.run import RunOptions, open_session
 from starmap_ros.bag.writer import atomic_directory
-from starmap_ros.crop import CropTransform
-from starmap_ros.detections import Boxes
-from starmap_ros.pipeline import StarMapPipeline
+from starmap_ros.core.boxes import Boxes
+from starmap_ros.core.crop import CropTransform
+from starmap_ros.runtime.pipeline import StarMapPipeline
 
 TUNABLE = {"peak_threshold": float, "keypoint_id_max_distance": float, "min_keypoints": int, "max_peaks": int}
 MAX_COMBINATIONS = 5000

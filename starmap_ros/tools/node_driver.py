@@ -2,8 +2,8 @@
 answers.
 
 Used by the soak harness (``starmap_ros.tools.soak``) and the reliability tests. ``NodeProcess`` runs
-``python -m starmap_ros.node`` with a params file in a loopback-only environment (``ROS_DOMAIN_ID``,
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the package's Fast DDS profile, ``ros_env.dds_environment``).
+``python -m starmap_ros.ros.node`` with a params file in a loopback-only environment (``ROS_DOMAIN_ID``,
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the package's Fast DDS profile, ``ros.dds_env.dds_environment``).
 ``NodeDriver`` is this process's side: an rclpy context on the same domain whose executor spins in a
 background thread, publishers on ``/image`` and ``/detections`` (box-table PointCloud2), and subscriptions
 to the node's ``~/poses`` (one answer per processed frame) and ``/diagnostics``.
@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from starmap_ros.image_codec import array_to_image
-from starmap_ros.pointcloud import BOX_TABLE_DTYPE, structured_to_pointcloud2
-from starmap_ros.ros_env import dds_environment
+from starmap_ros.ros.dds_env import dds_environment
+from starmap_ros.ros.image_codec import array_to_image
+from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE, structured_to_pointcloud2
 
 NODE_NAME = "starmap_node"
 READY_TEXT = "starmap_node ready"
@@ -65,7 +65,7 @@ class NodeProcess:
         self.command = [
             sys.executable,
             "-m",
-            "starmap_ros.node",
+            "starmap_ros.ros.node",
             "--ros-args",
             "--params-file",
             str(self.params_file),

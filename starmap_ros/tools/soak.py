@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros.ros_env import DEFAULT_MODEL, dds_environment, find_package_file
+from starmap_ros.ros.dds_env import dds_environment
+from starmap_ros.runtime.package_files import DEFAULT_MODEL, find_package_file
 from starmap_ros.tools.node_driver import (
     NodeDriver,
     NodeProcess,

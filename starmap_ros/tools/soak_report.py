@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros.diagnostics import IMAGE_DROP_REASONS
+from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS
 from starmap_ros.tools.node_driver import NodeDriver
 
 DEFAULT_DOMAIN_ID = 88

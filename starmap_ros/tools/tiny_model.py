@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
+from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
 
 MIX_WEIGHTS = np.array(
     [[0.5, 0.0, 0.0], [0.2, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.2], [0.0, 0.1, -0.1]], dtype=np.float32

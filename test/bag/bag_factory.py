@@ -10,8 +10,8 @@ import numpy as np
 
 from starmap_ros.bag import messages
 from starmap_ros.bag.writer import BagWriter
-from starmap_ros.geometry import quaternion_from_matrix, rotation_from_viewpoint, view_to_optical
-from starmap_ros.vision_msgs_types import vision_msgs_typestore
+from starmap_ros.core.geometry import quaternion_from_matrix, rotation_from_viewpoint, view_to_optical
+from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
 from test.node.tiny_model import build_tiny_model
 
 WIDTH, HEIGHT = 128, 96

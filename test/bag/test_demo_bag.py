@@ -10,10 +10,10 @@ import pytest
 from starmap_ros.bag.cli import main as cli_main
 from starmap_ros.bag.demo_report import build_report
 from starmap_ros.bag.reader import BagReader
-from starmap_ros.detections import boxes_from_box_table, boxes_from_detection2d_array
-from starmap_ros.geometry import matrix_from_quaternion
-from starmap_ros.pointcloud import pointcloud2_to_structured
-from starmap_ros.sync import stamp_to_ns
+from starmap_ros.core.geometry import matrix_from_quaternion
+from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
+from starmap_ros.ros.pointcloud import pointcloud2_to_structured
+from starmap_ros.runtime.input_gate import stamp_to_ns
 from test.bag.bag_factory import tiny_model
 from training.demo_bag import TOPICS, DemoConfig, write_demo_bag
 

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import yaml
 
-from starmap_ros import metrics
 from starmap_ros.bag import evaluate as ev
 from starmap_ros.bag.cli import main as cli_main
 from starmap_ros.bag.params import format_value, load_settings, tuned_yaml_text
 from starmap_ros.bag.run import RunOptions, run_bag
 from starmap_ros.bag.tune import parse_param, tune_bag
-from starmap_ros.geometry import matrix_from_quaternion, rotation_error
+from starmap_ros.core import metrics
+from starmap_ros.core.geometry import matrix_from_quaternion, rotation_error
 from test.bag.bag_factory import make_scenes, tiny_model, write_bag
 
 CONFIG = """# a comment that must survive

@@ -15,7 +15,7 @@ from rclpy.serialization import deserialize_message
 
 from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.run import RunOptions, run_bag
-from starmap_ros.ros_env import dds_environment
+from starmap_ros.ros.dds_env import dds_environment
 from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, tiny_model, write_bag
 
 DOMAIN_ID = 61
@@ -100,7 +100,7 @@ def test_play_to_live_node_equals_offline_run(tmp_path, monkeypatch):
                 "FASTDDS_DEFAULT_PROFILES_FILE"):
         monkeypatch.setenv(key, env[key])
     listener = _Listener()
-    command = [sys.executable, "-m", "starmap_ros.node", "--ros-args", "--params-file", str(params),
+    command = [sys.executable, "-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(params),
                "-r", f"image:={IMAGE_TOPIC}", "-r", f"detections:={DETECTIONS_TOPIC}"]
     node = subprocess.Popen(command, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)

@@ -14,11 +14,11 @@ from starmap_ros.bag.params import ParamsError
 from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.run import RunOptions, run_bag
 from starmap_ros.bag.writer import BagWriter
-from starmap_ros.detections import Boxes
-from starmap_ros.inference import StarMapSession
-from starmap_ros.pipeline import StarMapPipeline
-from starmap_ros.result_messages import PinholeCamera, pose_array_message
-from starmap_ros.vision_msgs_types import vision_msgs_typestore
+from starmap_ros.core.boxes import Boxes
+from starmap_ros.ros.result_messages import PinholeCamera, pose_array_message
+from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
+from starmap_ros.runtime.pipeline import StarMapPipeline
+from starmap_ros.runtime.session import StarMapSession
 from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, tiny_model, write_bag
 
 

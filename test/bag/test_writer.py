@@ -8,7 +8,7 @@ import pytest
 from starmap_ros.bag import messages
 from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.writer import BagWriteError, BagWriter, atomic_directory, partial_path
-from starmap_ros.vision_msgs_types import vision_msgs_typestore
+from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from starmap_ros.geometry import rotation_from_viewpoint
+from starmap_ros.core.geometry import rotation_from_viewpoint
 
 # A chair-like spread of canonical keypoints (canonical units, largest side 1).
 CANONICAL_KEYPOINTS = np.array([

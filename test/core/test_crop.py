@@ -3,14 +3,13 @@
 import numpy as np
 import pytest
 
-from starmap_ros.crop import (
+from starmap_ros.core.boxes import validate_box, whole_image_box
+from starmap_ros.core.crop import (
     CropTransform,
     crop_to_grid,
     crop_transform_for_box,
     grid_to_crop,
-    validate_box,
     warp_crop,
-    whole_image_box,
 )
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from starmap_ros.decode import decode, find_peaks, lift_to_view
+from starmap_ros.core.decode import decode, find_peaks, lift_to_view
 
 
 def test_single_peak_and_threshold():

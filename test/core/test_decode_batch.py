@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starmap_ros.decode import _float32_threshold, decode, decode_batch, find_peaks
+from starmap_ros.core.decode import _float32_threshold, decode, decode_batch, find_peaks
 
 
 def reference_peaks(heatmap: np.ndarray, threshold: float, max_peaks=None):

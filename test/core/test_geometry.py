@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from starmap_ros import geometry as g
+from starmap_ros.core import geometry as g
 
 angles = st.floats(-np.pi, np.pi, allow_nan=False)
 elevations = st.floats(-1.45, 1.45, allow_nan=False)

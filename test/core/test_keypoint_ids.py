@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from starmap_ros.keypoint_ids import (
+from starmap_ros.core.keypoint_ids import (
     Template,
     assign_keypoint_ids,
     load_templates,

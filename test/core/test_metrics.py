@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from starmap_ros.metrics import pck_learned, pck_oracle, pck_table, rotation_metrics
+from starmap_ros.core.metrics import pck_learned, pck_oracle, pck_table, rotation_metrics
 
 
 def test_rotation_metrics_with_failures():

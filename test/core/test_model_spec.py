@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from starmap_ros.model_spec import CHANNELS, IMAGENET_MEAN, IMAGENET_STD, ModelSpec
+from starmap_ros.runtime.model_spec import CHANNELS, IMAGENET_MEAN, IMAGENET_STD, ModelSpec
 
 
 def test_metadata_round_trip():

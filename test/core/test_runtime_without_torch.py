@@ -18,9 +18,9 @@ SCRIPT = textwrap.dedent("""
 
     sys.meta_path.insert(0, BlockTorch())
     import numpy as np
-    import starmap_ros.crop, starmap_ros.decode, starmap_ros.geometry, starmap_ros.keypoint_ids
-    import starmap_ros.metrics, starmap_ros.model_spec, starmap_ros.viewpoint
-    from starmap_ros.viewpoint import estimate_rotation
+    import starmap_ros.core.crop, starmap_ros.core.decode, starmap_ros.core.geometry, starmap_ros.core.keypoint_ids
+    import starmap_ros.core.metrics, starmap_ros.runtime.model_spec, starmap_ros.core.viewpoint
+    from starmap_ros.core.viewpoint import estimate_rotation
     out = np.zeros((5, 16, 16), np.float32)
     for i, (r, c) in enumerate([(3, 3), (3, 12), (12, 3), (12, 12), (8, 8)]):
         out[0, r, c] = 1.0

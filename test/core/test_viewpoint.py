@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from starmap_ros.decode import Keypoints, decode
-from starmap_ros.geometry import rotation_error, rotation_from_viewpoint
-from starmap_ros.viewpoint import estimate_rotation, solve_viewpoint, solve_viewpoints
+from starmap_ros.core.decode import Keypoints, decode
+from starmap_ros.core.geometry import rotation_error, rotation_from_viewpoint
+from starmap_ros.core.viewpoint import estimate_rotation, solve_viewpoint, solve_viewpoints
 
 from .synthetic_maps import render_output
 

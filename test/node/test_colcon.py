@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from starmap_ros.ros_env import dds_environment
+from starmap_ros.ros.dds_env import dds_environment
 from test.node.tiny_model import build_tiny_model
 
 REPO = Path(__file__).resolve().parents[2]
@@ -72,8 +72,8 @@ def test_install_space_layout(workspace):
 
 
 def test_sourced_workspace_finds_config_through_the_ament_index(workspace, tmp_path):
-    probe = ("from starmap_ros import ros_env; print(ros_env.__file__); print(ros_env.share_directory()); "
-             "print(ros_env.find_package_file('config/starmap.yaml'))")
+    probe = ("from starmap_ros.runtime import package_files as pf; print(pf.__file__); "
+             "print(pf.share_directory()); print(pf.find_package_file('config/starmap.yaml'))")
     result = subprocess.run(_sourced(workspace, f"'{sys.executable}' -c \"{probe}\""), cwd=tmp_path,
                             capture_output=True, text=True, timeout=120, env=dds_environment(DOMAIN_ID))
     assert result.returncode == 0, result.stderr

@@ -12,7 +12,7 @@ from sensor_msgs.msg import CompressedImage as RclpyCompressedImage
 from sensor_msgs.msg import Image as RclpyImage
 from std_msgs.msg import Header as RclpyHeader
 
-from starmap_ros.image_codec import (
+from starmap_ros.ros.image_codec import (
     SUPPORTED_ENCODINGS,
     ImageConversionError,
     array_to_image,

@@ -7,8 +7,8 @@ import onnx
 import pytest
 from onnx import TensorProto, helper
 
-from starmap_ros.inference import ModelLoadError, StarMapSession
-from starmap_ros.model_spec import ModelSpec
+from starmap_ros.runtime.model_spec import ModelSpec
+from starmap_ros.runtime.session import ModelLoadError, StarMapSession
 from test.node.tiny_model import build_conv_model, build_tiny_model, tiny_model_reference
 
 

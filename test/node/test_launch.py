@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from starmap_ros.node_params import (
+from starmap_ros.ros.parameters import (
     PARAMETER_NAMES,
     PARAMETERS,
     SPECS,

@@ -1,5 +1,5 @@
 """A real three-process test over DDS on loopback: a publisher process sends 640x480 images and box tables,
-the node process (``python -m starmap_ros.node --ros-args --params-file ...``) answers, and this process
+the node process (``python -m starmap_ros.ros.node --ros-args --params-file ...``) answers, and this process
 checks the outputs against StarMapPipeline on the same inputs, changes peak_threshold at run time through the
 node's set_parameters service, reads /diagnostics and the declared parameters, and stops the node with SIGINT.
 
@@ -20,15 +20,15 @@ import numpy as np
 import pytest
 import yaml
 
-from starmap_ros.detections import Boxes
-from starmap_ros.geometry import view_to_optical
-from starmap_ros.inference import StarMapSession
-from starmap_ros.model_spec import IMAGENET_STD
-from starmap_ros.node_params import PARAMETER_NAMES
-from starmap_ros.pipeline import DecodeConfig, StarMapPipeline
-from starmap_ros.pointcloud import BOX_TABLE_DTYPE, pointcloud2_to_structured
-from starmap_ros.result_messages import PinholeCamera, keypoint_table, object_position
-from starmap_ros.ros_env import dds_environment
+from starmap_ros.core.boxes import Boxes
+from starmap_ros.core.geometry import view_to_optical
+from starmap_ros.ros.dds_env import dds_environment
+from starmap_ros.ros.parameters import PARAMETER_NAMES
+from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE, pointcloud2_to_structured
+from starmap_ros.ros.result_messages import PinholeCamera, keypoint_table, object_position
+from starmap_ros.runtime.model_spec import IMAGENET_STD
+from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
+from starmap_ros.runtime.session import StarMapSession
 from test.node.tiny_model import build_tiny_model
 
 REPO = Path(__file__).resolve().parents[2]
@@ -81,8 +81,8 @@ def run_publisher(rate_hz: float, copies: int | None = None) -> None:
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import PointCloud2
 
-    from starmap_ros.image_codec import array_to_image
-    from starmap_ros.pointcloud import structured_to_pointcloud2
+    from starmap_ros.ros.image_codec import array_to_image
+    from starmap_ros.ros.pointcloud import structured_to_pointcloud2
 
     rclpy.init()
     node = rclpy.create_node("scene_publisher")
@@ -224,7 +224,7 @@ class Listener:
         from rclpy.qos import DurabilityPolicy, QoSProfile
         from sensor_msgs.msg import Image, PointCloud2
 
-        from starmap_ros.pointcloud import structured_to_pointcloud2
+        from starmap_ros.ros.pointcloud import structured_to_pointcloud2
 
         image_pub = self.node.create_publisher(Image, "/image", 10)
         box_pub = self.node.create_publisher(PointCloud2, "/detections", 10)
@@ -289,7 +289,7 @@ def _check_frame(listener: Listener, stamp: int, pipeline: StarMapPipeline, conf
 def test_node_over_dds(tmp_path):
     model = build_tiny_model(tmp_path / "tiny.onnx", S, G, weights=WEIGHTS)
     params = _params_file(tmp_path, model)
-    node = _start(["-m", "starmap_ros.node", "--ros-args", "--params-file", str(params),
+    node = _start(["-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(params),
                    "-p", "detections_type:=box_table"], tmp_path / "node.log")
     publisher = _start(["-m", "test.node.test_node_dds", "publish", "--rate", "5"],
                        tmp_path / "publisher.log")
@@ -387,7 +387,7 @@ def test_node_refuses_to_start_with_a_clear_message(tmp_path):
     processes = {}
     for name, (arguments, _) in cases.items():
         ros_args = [a for argument in arguments for a in ("-p", argument)]
-        processes[name] = _start(["-m", "starmap_ros.node", "--ros-args", *ros_args],
+        processes[name] = _start(["-m", "starmap_ros.ros.node", "--ros-args", *ros_args],
                                  tmp_path / f"{name}.log")
     for name, (_, texts) in cases.items():
         assert processes[name].wait(timeout=60) == 1, name
@@ -403,7 +403,7 @@ def test_node_latency(tmp_path, objects):
     Prints the figures; run with ``pytest -m long -s -k latency``."""
     model = build_tiny_model(tmp_path / "tiny.onnx", S, G, weights=WEIGHTS)
     params = _params_file(tmp_path, model)
-    node = _start(["-m", "starmap_ros.node", "--ros-args", "--params-file", str(params),
+    node = _start(["-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(params),
                    "-p", "detections_type:=box_table", "-p", "threads:=2"], tmp_path / "node.log")
     publisher = _start(["-m", "test.node.test_node_dds", "publish", "--rate", "10",
                         "--objects", str(objects)], tmp_path / "publisher.log")
@@ -443,7 +443,7 @@ def test_node_stats_rates_drops_and_levels():
     from builtin_interfaces.msg import Time
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from starmap_ros.diagnostics import NodeStats, diagnostic_array, level_and_message
+    from starmap_ros.ros.diagnostics import NodeStats, diagnostic_array, level_and_message
 
     clock = FakeClock()
     stats = NodeStats(clock)

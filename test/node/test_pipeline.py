@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starmap_ros.crop import crop_transform_for_box, warp_crop
-from starmap_ros.decode import decode
-from starmap_ros.detections import Boxes
-from starmap_ros.geometry import VIEW_TO_OPTICAL, quaternion_from_matrix
-from starmap_ros.inference import StarMapSession
-from starmap_ros.model_spec import IMAGENET_STD
-from starmap_ros.pipeline import DecodeConfig, StarMapPipeline
+from starmap_ros.core.boxes import Boxes
+from starmap_ros.core.crop import crop_transform_for_box, warp_crop
+from starmap_ros.core.decode import decode
+from starmap_ros.core.geometry import VIEW_TO_OPTICAL, quaternion_from_matrix
+from starmap_ros.runtime.model_spec import IMAGENET_STD
+from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
+from starmap_ros.runtime.session import StarMapSession
 from test.node.tiny_model import build_tiny_model, tiny_model_reference
 
 S, G, CELL = 64, 16, 4
@@ -217,8 +217,8 @@ def _frame_with_estimate(planar_session):
 def test_keypoint_table_and_pointcloud_round_trip(planar_session):
     from std_msgs.msg import Header
 
-    from starmap_ros.pointcloud import KEYPOINT_DTYPE, pointcloud2_to_structured
-    from starmap_ros.result_messages import keypoint_table, keypoints_message
+    from starmap_ros.ros.pointcloud import KEYPOINT_DTYPE, pointcloud2_to_structured
+    from starmap_ros.ros.result_messages import keypoint_table, keypoints_message
 
     _, frame = _frame_with_estimate(planar_session)
     table = keypoint_table(frame)
@@ -237,7 +237,7 @@ def test_keypoint_table_and_pointcloud_round_trip(planar_session):
 def test_poses_follow_the_documented_conventions(planar_session):
     from std_msgs.msg import Header
 
-    from starmap_ros.result_messages import (
+    from starmap_ros.ros.result_messages import (
         PinholeCamera,
         object_position,
         pose_array_message,
@@ -269,7 +269,7 @@ def test_poses_follow_the_documented_conventions(planar_session):
 def test_camera_info_needs_a_calibration():
     from sensor_msgs.msg import CameraInfo
 
-    from starmap_ros.result_messages import PinholeCamera
+    from starmap_ros.ros.result_messages import PinholeCamera
 
     camera = PinholeCamera.from_camera_info(CameraInfo(k=[500.0, 0, 320, 0, 510, 240, 0, 0, 1]))
     assert (camera.fx, camera.fy, camera.cx, camera.cy, camera.calibrated) == (500, 510, 320, 240, True)
@@ -281,8 +281,8 @@ def test_markers_and_debug_image(planar_session):
     from std_msgs.msg import Header
     from visualization_msgs.msg import Marker
 
-    from starmap_ros.image_codec import image_to_array
-    from starmap_ros.result_messages import PinholeCamera, debug_image_message, marker_array_message
+    from starmap_ros.ros.image_codec import image_to_array
+    from starmap_ros.ros.result_messages import PinholeCamera, debug_image_message, marker_array_message
 
     image, frame = _frame_with_estimate(planar_session)
     header = Header(frame_id="cam")

@@ -10,7 +10,7 @@ from sensor_msgs.msg import PointCloud2 as RclpyPointCloud2
 from sensor_msgs.msg import PointField as RclpyPointField
 from std_msgs.msg import Header as RclpyHeader
 
-from starmap_ros.pointcloud import (
+from starmap_ros.ros.pointcloud import (
     BOX_TABLE_DTYPE,
     KEYPOINT_DTYPE,
     PointCloudError,

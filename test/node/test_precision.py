@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from starmap_ros.node_params import PARAMETERS, NodeSettings, int8_sibling
+from starmap_ros.ros.parameters import PARAMETERS, NodeSettings, int8_sibling
 from test.node.tiny_model import build_tiny_model
 
 DOMAIN_ID = 93
@@ -47,7 +47,7 @@ def test_node_loads_the_int8_model(tmp_path, monkeypatch):
     import rclpy
     from rclpy.parameter import Parameter
 
-    from starmap_ros.node import StarMapNode, StartupError
+    from starmap_ros.ros.node import StarMapNode, StartupError
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     fp32 = build_tiny_model(tmp_path / "m.onnx")

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from starmap_ros.sync import SYNC_DROP_REASONS, LatestFrameSlot, StampSynchronizer, stamp_to_ns
+from starmap_ros.runtime.input_gate import SYNC_DROP_REASONS, LatestFrameSlot, StampSynchronizer, stamp_to_ns
 
 MS = 1_000_000  # nanoseconds per millisecond
 

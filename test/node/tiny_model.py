@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from onnx import TensorProto, helper, numpy_helper
 
-from starmap_ros.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
+from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
 from starmap_ros.tools.tiny_model import BOX_TEMPLATES, MIX_WEIGHTS, finish_model, pooled_model, save_model
 
 #: Default 1x1 mixing: starmap = pooled red; canview = (red, green, blue) scaled; depth = green - blue.
@@ -118,14 +118,14 @@ def benchmark(model_path, objects: int, repeats: int = 20, threads: int = 2, see
     model, decode) and the output messages (keypoint cloud, PoseArray, PoseStamped)."""
     from std_msgs.msg import Header
 
-    from starmap_ros.inference import StarMapSession
-    from starmap_ros.pipeline import StarMapPipeline
-    from starmap_ros.result_messages import (
+    from starmap_ros.ros.result_messages import (
         PinholeCamera,
         keypoints_message,
         pose_array_message,
         pose_stamped_messages,
     )
+    from starmap_ros.runtime.pipeline import StarMapPipeline
+    from starmap_ros.runtime.session import StarMapSession
 
     rng = np.random.default_rng(seed)
     image = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)

@@ -1,5 +1,5 @@
 """rosbags-side message builders for tests and bag tools: vision_msgs (registered from the .msg definitions
-in ``starmap_ros.vision_msgs_types``), headers, and a CDR round trip so tests see what a bag reader sees.
+in ``starmap_ros.ros.vision_msgs_types``), headers, and a CDR round trip so tests see what a bag reader sees.
 
 vision_msgs cannot be installed here, so Detection2DArray messages are rosbags dataclasses, serialised to
 CDR and deserialised again; they have the same attributes as rclpy's vision_msgs messages.
@@ -11,7 +11,7 @@ import functools
 
 import numpy as np
 
-from starmap_ros.vision_msgs_types import DETECTION2D_ARRAY, VISION_MSGS_DEFINITIONS, vision_msgs_typestore
+from starmap_ros.ros.vision_msgs_types import DETECTION2D_ARRAY, VISION_MSGS_DEFINITIONS, vision_msgs_typestore
 
 __all__ = ["DETECTION2D_ARRAY", "VISION_MSGS_DEFINITIONS", "cdr_round_trip", "make_detection2d_array",
            "make_header", "typestore"]

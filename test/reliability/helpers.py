@@ -16,8 +16,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
-from starmap_ros.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
-from starmap_ros.pointcloud import BOX_TABLE_DTYPE
+from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE
+from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
 from starmap_ros.tools.node_driver import NodeDriver, NodeProcess, blob_image, box_table, set_stamp
 from starmap_ros.tools.tiny_model import BOX_TEMPLATES, MIX_WEIGHTS
 
@@ -115,7 +115,7 @@ def two_input_model(path) -> Path:
 # --- messages ----------------------------------------------------------------------------------------------
 def image_message(image: np.ndarray, stamp_ns: int, encoding: str = "rgb8", **fields):
     """An rclpy sensor_msgs/Image of ``image`` with ``fields`` overriding height/width/step/... afterwards."""
-    from starmap_ros.image_codec import array_to_image
+    from starmap_ros.ros.image_codec import array_to_image
 
     msg = array_to_image(image, encoding)
     set_stamp(msg.header, stamp_ns)
@@ -136,7 +136,7 @@ def raw_image(stamp_ns: int, height: int, width: int, encoding: str, step: int, 
 def table_message(table: np.ndarray, stamp_ns: int):
     from std_msgs.msg import Header
 
-    from starmap_ros.pointcloud import structured_to_pointcloud2
+    from starmap_ros.ros.pointcloud import structured_to_pointcloud2
 
     header = Header(frame_id="camera_optical_frame")
     set_stamp(header, stamp_ns)
@@ -172,7 +172,7 @@ class InProcessNode:
         import rclpy
         from rclpy.parameter import Parameter
 
-        from starmap_ros.node import StarMapNode
+        from starmap_ros.ros.node import StarMapNode
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read by rcl at init: stay on this host
         self.context = rclpy.Context()

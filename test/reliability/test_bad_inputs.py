@@ -17,14 +17,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from starmap_ros.detections import Boxes, boxes_from_box_table, boxes_from_detection2d_array, validate_boxes
-from starmap_ros.image_codec import ImageConversionError, image_to_array
-from starmap_ros.inference import ModelLoadError, StarMapSession
-from starmap_ros.node import StartupError
-from starmap_ros.node_params import PARAMETER_NAMES, SPECS, NodeSettings
-from starmap_ros.pipeline import DecodeConfig, StarMapPipeline
-from starmap_ros.pointcloud import PointCloudError
-from starmap_ros.ros_env import dds_environment
+from starmap_ros.core.boxes import Boxes, validate_boxes
+from starmap_ros.ros.dds_env import dds_environment
+from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
+from starmap_ros.ros.image_codec import ImageConversionError, image_to_array
+from starmap_ros.ros.node import StartupError
+from starmap_ros.ros.parameters import PARAMETER_NAMES, SPECS, NodeSettings
+from starmap_ros.ros.pointcloud import PointCloudError
+from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
+from starmap_ros.runtime.session import ModelLoadError, StarMapSession
 from starmap_ros.tools.tiny_model import write_tiny_model
 from test.node.tiny_model import build_tiny_model
 from test.reliability import helpers
@@ -278,7 +279,7 @@ def test_detection2d_array_with_nan_and_infinite_values_drops_those_boxes():
 
 # --- stamps and pairing ------------------------------------------------------------------------------------
 def test_stamp_checks_and_jump_reset_in_the_synchroniser():
-    from starmap_ros.sync import StampSynchronizer, stamp_problem
+    from starmap_ros.runtime.input_gate import StampSynchronizer, stamp_problem
 
     now = 1_700_000_000 * 10**9
     assert stamp_problem(0, now, 10.0) == "zero_stamp"
@@ -338,7 +339,7 @@ def test_a_late_message_within_the_jump_limit_is_counted_stale(node):
 
 
 def test_images_without_detections_overflow_counted_and_warned(node):
-    from starmap_ros.diagnostics import level_and_message
+    from starmap_ros.ros.diagnostics import level_and_message
 
     node.feed_good()
     before = node.totals()  # (this also starts a new diagnostics period)
@@ -532,7 +533,7 @@ def test_bad_params_file_is_refused_without_a_traceback(tmp_path, case):
     if text is not None:
         path.write_text(text)
     result = subprocess.run(
-        [sys.executable, "-m", "starmap_ros.node", "--ros-args", "--params-file", str(path)],
+        [sys.executable, "-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(path)],
         env=dds_environment(DOMAIN_ID, profile=False),
         capture_output=True,
         text=True,

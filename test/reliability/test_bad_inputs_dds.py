@@ -1,6 +1,6 @@
 """The catalogue's DDS subset: ONE node process fed bad inputs in sequence over loopback.
 
-A module-scoped fixture starts ``python -m starmap_ros.node`` once (box-table detections, the tiny model, the
+A module-scoped fixture starts ``python -m starmap_ros.ros.node`` once (box-table detections, the tiny model, the
 Fast DDS profile, diagnostics every 0.5 s, exact stamp pairing) and a ``NodeDriver`` in this process. Each
 test publishes one kind of bad input, then checks that a good frame still gets an answer on ~/poses and that
 /diagnostics counts the drop under the right reason; the last test checks that every image the node received
@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from starmap_ros.diagnostics import IMAGE_DROP_REASONS
+from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS
 from starmap_ros.tools.node_driver import box_table
 from starmap_ros.tools.tiny_model import write_tiny_model
 from test.reliability.helpers import (

@@ -13,8 +13,8 @@ import time
 import numpy as np
 import pytest
 
-from starmap_ros.diagnostics import IMAGE_DROP_REASONS, diagnostic_array
-from starmap_ros.pipeline import StarMapPipeline
+from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS, diagnostic_array
+from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.tools.node_driver import NodeDriver, box_table
 from starmap_ros.tools.tiny_model import write_tiny_model
 from test.node.tiny_model import build_conv_model
@@ -104,7 +104,7 @@ class FlakyRunner:
 
 
 def test_inference_raising_for_one_frame_fails_that_frame_only(tmp_path):
-    from starmap_ros.inference import StarMapSession
+    from starmap_ros.runtime.session import StarMapSession
 
     model = write_tiny_model(tmp_path / "tiny.onnx")
     pipeline = StarMapPipeline(FlakyRunner(StarMapSession(model, threads=1), fail_on=1))

@@ -19,15 +19,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from starmap_ros.crop import crop_transform_for_box
-from starmap_ros.detections import (
-    DROP_REASONS,
-    Boxes,
-    boxes_from_box_table,
-    boxes_from_detection2d_array,
-    validate_boxes,
-)
-from starmap_ros.image_codec import (
+from starmap_ros.core.boxes import DROP_REASONS, Boxes, validate_boxes
+from starmap_ros.core.crop import crop_transform_for_box
+from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
+from starmap_ros.ros.image_codec import (
     SUPPORTED_ENCODINGS,
     ImageConversionError,
     array_to_image,
@@ -35,10 +30,10 @@ from starmap_ros.image_codec import (
     image_to_array,
     raw_image_view,
 )
-from starmap_ros.node_params import PARAMETERS, NodeSettings
-from starmap_ros.pipeline import STATUS_DEGENERATE, STATUS_OK, STATUS_TOO_FEW, DecodeConfig, StarMapPipeline
-from starmap_ros.pointcloud import PointCloudError, pointcloud2_to_structured, structured_to_pointcloud2
-from starmap_ros.sync import SYNC_DROP_REASONS, LatestFrameSlot, StampSynchronizer
+from starmap_ros.ros.parameters import PARAMETERS, NodeSettings
+from starmap_ros.ros.pointcloud import PointCloudError, pointcloud2_to_structured, structured_to_pointcloud2
+from starmap_ros.runtime.input_gate import SYNC_DROP_REASONS, LatestFrameSlot, StampSynchronizer
+from starmap_ros.runtime.pipeline import STATUS_DEGENERATE, STATUS_OK, STATUS_TOO_FEW, DecodeConfig, StarMapPipeline
 
 CI_EXAMPLES = int(os.environ.get("STARMAP_FUZZ_EXAMPLES", "60"))
 LONG_EXAMPLES = 5000
@@ -389,7 +384,7 @@ test_settings_fuzz, test_settings_fuzz_long = fuzz_pair(settings_changes(), chec
 def _session():
     import tempfile
 
-    from starmap_ros.inference import StarMapSession
+    from starmap_ros.runtime.session import StarMapSession
     from starmap_ros.tools.tiny_model import write_tiny_model
 
     folder = tempfile.mkdtemp(prefix="starmap_fuzz_")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from starmap_ros.ros_env import resolve_model_path
+from starmap_ros.runtime.package_files import resolve_model_path
 
 REPO = Path(__file__).resolve().parents[2]
 SCANNED = ("starmap_ros", "training")

@@ -9,10 +9,10 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from starmap_ros.crop import crop_transform_for_box, warp_crop
-from starmap_ros.geometry import rotation_error
-from starmap_ros.model_spec import IMAGENET_MEAN, IMAGENET_STD
-from starmap_ros.viewpoint import estimate_rotation
+from starmap_ros.core.crop import crop_transform_for_box, warp_crop
+from starmap_ros.core.geometry import rotation_error
+from starmap_ros.core.viewpoint import estimate_rotation
+from starmap_ros.runtime.model_spec import IMAGENET_MEAN, IMAGENET_STD
 from test.training import pascal_fixtures as fx
 from training.augment import Augmentation, AugmentConfig, apply_color, sample_augmentation
 from training.dataset import StarMapDataset, load_rgb

@@ -8,8 +8,8 @@ import onnx
 import pytest
 import torch
 
-from starmap_ros.inference import StarMapSession
-from starmap_ros.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
+from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
+from starmap_ros.runtime.session import StarMapSession
 from test.training.test_train_e2e import make_fake_cache
 from training.evaluate import main as evaluate_main
 from training.export import export_onnx, parity, read_metadata, spec_for

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from starmap_ros.model_spec import CHANNELS
+from starmap_ros.runtime.model_spec import CHANNELS
 from training.hourglass import LastStack, StackedHourglass, count_flops, count_parameters
 from training.presets import PRESETS, ModelConfig, get_preset
 

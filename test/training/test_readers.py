@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from starmap_ros.geometry import rotation_from_viewpoint
+from starmap_ros.core.geometry import rotation_from_viewpoint
 from test.training import pascal_fixtures as fx
 from training.readers import (
     PASCAL3D_CATEGORIES,

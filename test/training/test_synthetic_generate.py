@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from starmap_ros.keypoint_ids import load_templates
+from starmap_ros.core.keypoint_ids import load_templates
 from training.contact_sheet import contact_sheet
 from training.contact_sheet import main as sheet_main
 from training.records import SPLITS, read_records

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from starmap_ros.geometry import VIEW_TO_OPTICAL, rotation_from_viewpoint
+from starmap_ros.core.geometry import VIEW_TO_OPTICAL, rotation_from_viewpoint
 from training.synthetic.categories import build_instance
 from training.synthetic.renderer import Camera, Renderer, RenderItem, flat_shaded_arrays
 from training.synthetic.scene import SceneObject, render_scene

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from starmap_ros.geometry import rotation_from_viewpoint
+from starmap_ros.core.geometry import rotation_from_viewpoint
 from training.synthetic.categories import build_instance
 from training.synthetic.renderer import Camera, Renderer
 from training.synthetic.scene import Occluder, SceneObject, generate_sample, render_scene

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from starmap_ros.crop import CropTransform, crop_to_grid, crop_transform_for_box
-from starmap_ros.decode import decode
-from starmap_ros.geometry import rot_z, rotation_error, rotation_from_viewpoint, viewpoint_from_rotation
-from starmap_ros.viewpoint import estimate_rotation
+from starmap_ros.core.crop import CropTransform, crop_to_grid, crop_transform_for_box
+from starmap_ros.core.decode import decode
+from starmap_ros.core.geometry import rot_z, rotation_error, rotation_from_viewpoint, viewpoint_from_rotation
+from starmap_ros.core.viewpoint import estimate_rotation
 from test.training import pascal_fixtures as fx
 from training.augment import (
     IDENTITY,

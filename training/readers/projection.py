@@ -5,7 +5,7 @@ The release's ``project_3d.m`` places the camera at distance ``d`` from the CAD 
 ``Rx(e - pi/2) Rz(-a)``, projects with focal length ``viewport * focal`` pixels along -z, turns the image by
 the in-plane angle ``theta`` and flips y to image rows around the principal point ``(px, py)``. Turning the
 2-D image by theta is the same as applying ``Rz(theta)`` to the camera coordinates before the perspective
-division, so the whole rotation is ``starmap_ros.geometry.rotation_from_viewpoint(a, e, theta)`` =
+division, so the whole rotation is ``starmap_ros.core.geometry.rotation_from_viewpoint(a, e, theta)`` =
 ``Rz(theta) Rx(e - pi/2) Rz(-a)`` (canonical -> view frame V: x right, y up, z toward the camera), and a CAD
 point X lands in V at ``R X - (0, 0, d)``. The tests check this against a line-by-line transcription of the
 MATLAB code.
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from starmap_ros.geometry import rotation_from_viewpoint
+from starmap_ros.core.geometry import rotation_from_viewpoint
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from starmap_ros.geometry import rot_x, rot_z
+from starmap_ros.core.geometry import rot_x, rot_z
 from training.synthetic.instance import Instance, InstanceBuilder, random_material
 from training.synthetic.shapes import Material, box, box_corner, convex_hull, cylinder
 

@@ -5,7 +5,7 @@
 
 Layout under ``--out``: ``images/<split>/<index>.png`` (or .jpg), one JSON-lines annotation file per split
 (``train.jsonl``, ``val.jsonl``, ``test.jsonl``, ``novel.jsonl``; ``training.records`` format, image paths
-relative to the cache root), ``templates.json`` (per-category mean keypoints, ``starmap_ros.keypoint_ids``
+relative to the cache root), ``templates.json`` (per-category mean keypoints, ``starmap_ros.core.keypoint_ids``
 format) and ``manifest.json`` (the generation config, counts and summary figures), written last: a folder
 without a manifest is an interrupted run and is regenerated.
 

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from starmap_ros.geometry import rotation_from_viewpoint, viewpoint_from_rotation
+from starmap_ros.core.geometry import rotation_from_viewpoint, viewpoint_from_rotation
 from training.records import SampleRecord, Viewpoint
 from training.synthetic.categories import build_instance
 from training.synthetic.instance import Instance, random_material

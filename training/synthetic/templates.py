@@ -1,7 +1,7 @@
 """Per-category keypoint templates: the mean canonical location of each named keypoint over many instances.
 
 This is the paper's category template (the mean over a category's CAD models) for the procedural categories.
-The result is a ``starmap_ros.keypoint_ids.Template`` per category, written in the JSON of
+The result is a ``starmap_ros.core.keypoint_ids.Template`` per category, written in the JSON of
 ``keypoint_ids.templates_to_json`` ({"categories": {cat: {"names": [...], "points": [[x, y, z], ...]}}}),
 names in the category's full fixed order. Canonical units (largest side 1).
 """
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros.keypoint_ids import Template, templates_to_json
+from starmap_ros.core.keypoint_ids import Template, templates_to_json
 from training.synthetic.categories import CATEGORIES, build_instance, get_category
 
 DEFAULT_INSTANCES = 200
@@ -58,5 +58,5 @@ def compute_templates(instances: int = DEFAULT_INSTANCES, seed: int = 0,
 
 
 def write_templates(path, templates: dict[str, Template]) -> None:
-    """Write templates as JSON (the format ``starmap_ros.keypoint_ids.load_templates`` reads)."""
+    """Write templates as JSON (the format ``starmap_ros.core.keypoint_ids.load_templates`` reads)."""
     Path(path).write_text(json.dumps(templates_to_json(templates), indent=1) + "\n", encoding="utf-8")

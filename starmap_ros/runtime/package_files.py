@@ -1,4 +1,4 @@
-"""Where the package's files are, and the DDS environment for processes that move images.
+"""Where the package's files are: the shipped model, config/*.yaml and the Fast DDS profile.
 
 Packaged files (the shipped model, config/*.yaml, the Fast DDS profile) are looked up in this order:
 next to the module (``starmap_ros/models/...``: a source checkout or a pip install with package data), the
@@ -9,14 +9,14 @@ ament index is only the last resort.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 PACKAGE_NAME = "starmap_ros"
 DEFAULT_MODEL = "models/starmap_default.onnx"
 DEFAULT_CONFIG = "config/starmap.yaml"
 FASTDDS_PROFILE = "config/fastdds_profile.xml"
-_MODULE_DIR = Path(__file__).resolve().parent
+# this module lives in starmap_ros/runtime/; packaged files are relative to starmap_ros/
+_PACKAGE_DIR = Path(__file__).resolve().parent.parent
 
 
 def share_directory() -> Path | None:
@@ -33,7 +33,7 @@ def share_directory() -> Path | None:
 
 def candidate_paths(relative: str) -> list[Path]:
     """Where ``relative`` (e.g. "models/x.onnx", "config/starmap.yaml") may lie, in lookup order."""
-    candidates = [_MODULE_DIR / relative, _MODULE_DIR.parent / relative]
+    candidates = [_PACKAGE_DIR / relative, _PACKAGE_DIR.parent / relative]
     share = share_directory()
     if share is not None:
         candidates.append(share / relative)
@@ -80,18 +80,3 @@ def fastdds_profile_path() -> Path:
     if found is None:
         raise FileNotFoundError(f"{FASTDDS_PROFILE} not found in {candidate_paths(FASTDDS_PROFILE)}")
     return found
-
-
-def dds_environment(domain_id: int, base: dict | None = None, profile: bool = True) -> dict[str, str]:
-    """An environment for a ROS process on loopback only: ``ROS_DOMAIN_ID``, localhost discovery and (with
-    ``profile``) the package's Fast DDS profile, on top of ``base`` (default: this process's environment)."""
-    if not 0 <= int(domain_id) <= 232:
-        raise ValueError(f"ROS_DOMAIN_ID must be 0-232, got {domain_id}")
-    env = dict(os.environ if base is None else base)
-    env["ROS_DOMAIN_ID"] = str(int(domain_id))
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    if profile:
-        path = str(fastdds_profile_path())
-        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = path
-        env["FASTDDS_DEFAULT_PROFILES_FILE"] = path
-    return env

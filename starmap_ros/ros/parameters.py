@@ -18,9 +18,9 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-from starmap_ros.pipeline import DecodeConfig
-from starmap_ros.ros_env import resolve_model_path
-from starmap_ros.viewpoint import METHODS
+from starmap_ros.core.viewpoint import METHODS
+from starmap_ros.runtime.package_files import resolve_model_path
+from starmap_ros.runtime.pipeline import DecodeConfig
 
 DETECTIONS_TYPES = ("vision_msgs", "box_table", "none")
 PRECISIONS = ("fp32", "int8")

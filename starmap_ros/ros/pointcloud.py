@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from starmap_ros.image_codec import as_uint8_buffer, build_message, is_rosbags_type, message_bytes
+from starmap_ros.ros.image_codec import as_uint8_buffer, build_message, is_rosbags_type, message_bytes
 
 #: One point per keypoint: object index in the frame's detection order, template keypoint id (-1 = none),
 #: image pixel position (u = column, v = row), peak score, depth channel (crop-side units, toward the camera)

@@ -1,7 +1,7 @@
 """The ONNX Runtime session that runs a StarMap model: loading, interface checks, batching and timing.
 
 The model takes ``image`` float32 (N, 3, S, S) (normalised RGB crops, ``ModelSpec.normalize``) and returns
-``starmap`` float32 (N, 5, G, G) (the channel layout of ``starmap_ros.decode``). Its ONNX metadata carries the
+``starmap`` float32 (N, 5, G, G) (the channel layout of ``starmap_ros.core.decode``). Its ONNX metadata carries the
 ``ModelSpec`` (input and output sizes, normalisation, category templates). Everything that can be wrong with a
 model file is reported as ``ModelLoadError`` with the path and what to change, at load time rather than at the
 first frame.
@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros.decode import NUM_CHANNELS
-from starmap_ros.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
+from starmap_ros.core.decode import NUM_CHANNELS
+from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
 
 
 class ModelLoadError(RuntimeError):

@@ -1,6 +1,6 @@
 """The rclpy node ``starmap_node``: images (+ detection boxes) in, keypoints and orientations out.
 
-Run: ``python -m starmap_ros.node --ros-args --params-file config/starmap.yaml`` (or the console script
+Run: ``python -m starmap_ros.ros.node --ros-args --params-file config/starmap.yaml`` (or the console script
 ``starmap_node``, or ``ros2 launch starmap_ros starmap.launch.py`` in a ROS workspace).
 
 Topics (relative names, so namespaces and remapping work):
@@ -43,13 +43,11 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_policy_name_from_kind, qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
-from starmap_ros.detections import boxes_from_box_table, boxes_from_detection2d_array
-from starmap_ros.diagnostics import NodeStats, diagnostic_array
-from starmap_ros.image_codec import image_to_array
-from starmap_ros.inference import ModelLoadError, StarMapSession
-from starmap_ros.node_params import PARAMETERS, SPECS, declare_parameters
-from starmap_ros.pipeline import StarMapPipeline
-from starmap_ros.result_messages import (
+from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
+from starmap_ros.ros.diagnostics import NodeStats, diagnostic_array
+from starmap_ros.ros.image_codec import image_to_array
+from starmap_ros.ros.parameters import PARAMETERS, SPECS, declare_parameters
+from starmap_ros.ros.result_messages import (
     PinholeCamera,
     debug_image_message,
     keypoints_message,
@@ -57,7 +55,9 @@ from starmap_ros.result_messages import (
     pose_array_message,
     pose_stamped_messages,
 )
-from starmap_ros.sync import LatestFrameSlot, StampSynchronizer, stamp_problem, stamp_to_ns
+from starmap_ros.runtime.input_gate import LatestFrameSlot, StampSynchronizer, stamp_problem, stamp_to_ns
+from starmap_ros.runtime.pipeline import StarMapPipeline
+from starmap_ros.runtime.session import ModelLoadError, StarMapSession
 
 NODE_NAME = "starmap_node"
 THROTTLE_S = 5.0
@@ -404,7 +404,7 @@ def _parse_cli(argv) -> None:
 
 
 def main(args=None) -> int:
-    """Entry point of ``starmap_node`` / ``python -m starmap_ros.node``; returns the exit status."""
+    """Entry point of ``starmap_node`` / ``python -m starmap_ros.ros.node``; returns the exit status."""
     argv = sys.argv if args is None else args
     try:
         _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])

@@ -26,13 +26,13 @@ from typing import Protocol
 
 import numpy as np
 
-from starmap_ros.crop import CropTransform, crop_transform_for_box, warp_crop
-from starmap_ros.decode import Keypoints, decode_batch
-from starmap_ros.detections import Boxes, box_drop_reasons, validate_boxes
-from starmap_ros.geometry import quaternion_from_matrix, view_to_optical
-from starmap_ros.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
-from starmap_ros.model_spec import ModelSpec
-from starmap_ros.viewpoint import METHODS, ViewpointSolution, solve_viewpoints
+from starmap_ros.core.boxes import Boxes, box_drop_reasons, validate_boxes
+from starmap_ros.core.crop import CropTransform, crop_transform_for_box, warp_crop
+from starmap_ros.core.decode import Keypoints, decode_batch
+from starmap_ros.core.geometry import quaternion_from_matrix, view_to_optical
+from starmap_ros.core.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
+from starmap_ros.core.viewpoint import METHODS, ViewpointSolution, solve_viewpoints
+from starmap_ros.runtime.model_spec import ModelSpec
 
 STATUS_OK = "ok"
 STATUS_TOO_FEW = "too_few_keypoints"

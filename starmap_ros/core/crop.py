@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from starmap_ros.core.boxes import clip_to_image, validate_box
+
 DEFAULT_CROP_SCALE = 1.5
 
 
@@ -86,22 +88,6 @@ def grid_to_crop(points, input_size: int, grid_size: int) -> np.ndarray:
     return (pts + 0.5) * (input_size / grid_size) - 0.5
 
 
-def validate_box(box, image_shape=None) -> np.ndarray:
-    """Check a box (x_min, y_min, x_max, y_max) in image px; returns it as float64 or raises ValueError."""
-    b = np.asarray(box, dtype=np.float64).reshape(-1)
-    if b.shape[0] != 4:
-        raise ValueError(f"box must have 4 values (x_min, y_min, x_max, y_max), got {b.shape[0]}")
-    if not np.all(np.isfinite(b)):
-        raise ValueError(f"box {b.tolist()} has NaN or infinite values")
-    if b[2] <= b[0] or b[3] <= b[1]:
-        raise ValueError(f"box {b.tolist()} has zero or negative size (need x_max > x_min and y_max > y_min)")
-    if image_shape is not None:
-        height, width = image_shape[:2]
-        if b[2] <= -0.5 or b[3] <= -0.5 or b[0] >= width - 0.5 or b[1] >= height - 0.5:
-            raise ValueError(f"box {b.tolist()} lies fully outside the {width}x{height} image")
-    return b
-
-
 def crop_transform_for_box(box, size: int, scale: float = DEFAULT_CROP_SCALE, image_shape=None,
                            rotation: float = 0.0) -> CropTransform:
     """The square crop of ``size`` px around a box (x_min, y_min, x_max, y_max) in image px.
@@ -114,18 +100,11 @@ def crop_transform_for_box(box, size: int, scale: float = DEFAULT_CROP_SCALE, im
         raise ValueError(f"crop scale must be positive, got {scale}")
     b = validate_box(box, image_shape)
     if image_shape is not None:
-        height, width = image_shape[:2]
-        b = np.array([max(b[0], -0.5), max(b[1], -0.5), min(b[2], width - 0.5), min(b[3], height - 0.5)])
+        b = clip_to_image(b, image_shape)
     center = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0)
     side = scale * max(b[2] - b[0], b[3] - b[1])
     return CropTransform(center=(float(center[0]), float(center[1])), side=float(side), size=int(size),
                          rotation=float(rotation))
-
-
-def whole_image_box(image_shape) -> np.ndarray:
-    """The box covering a whole (H, W, ...) image, for whole-image mode."""
-    height, width = image_shape[:2]
-    return np.array([-0.5, -0.5, width - 0.5, height - 0.5])
 
 
 def warp_crop(image: np.ndarray, transform: CropTransform, border_value=0, out: np.ndarray | None = None
