@@ -1,0 +1,58 @@
+"""``StarMap``: ROS-free inference in one call, the package's public facade.
+
+    from starmap_ros import StarMap
+    results = StarMap()(image_rgb, boxes)     # the shipped model; boxes (N, 4) x_min, y_min, x_max, y_max px
+
+``image_rgb`` is an RGB uint8 (H, W, 3) array; ``boxes`` a ``core.boxes.Boxes``, an (N, 4) array of corners in
+image pixels (0-based, x = column), or None (the whole image is one object). The result is a
+``runtime.pipeline.FrameResult``: one ``ObjectResult`` per box, in input order, with keypoints in image pixels
+and the rotation from the object's canonical frame to the crop's view frame (``rotation_view``) and to the
+image's optical frame (``rotation_optical``; ``quaternion`` in geometry_msgs order x, y, z, w). The node, the bag tools and the evaluation run this
+same pipeline object.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from starmap_ros.runtime.package_files import resolve_model_path
+from starmap_ros.runtime.pipeline import DecodeConfig, FrameResult, ModelRunner, StarMapPipeline
+
+
+class StarMap:
+    """A loaded model and its decode settings. ``model``: an exported StarMap .onnx path (None or "" = the
+    shipped ``models/starmap_default.onnx``); ``threads``: ONNX Runtime intra-op threads; ``config``: the
+    DecodeConfig (peak threshold, solver, ...); ``class_names``: detection class id -> template category."""
+
+    def __init__(self, model: str | Path | None = None, threads: int = 2, config: DecodeConfig | None = None,
+                 class_names: dict[str, str] | None = None):
+        from starmap_ros.runtime.session import StarMapSession  # onnxruntime only when a model is opened
+
+        self.model_path = resolve_model_path(str(model or ""))
+        self.session = StarMapSession(self.model_path, threads=threads)
+        self.pipeline = StarMapPipeline(self.session, config, class_names)
+
+    @classmethod
+    def from_runner(cls, runner: ModelRunner, config: DecodeConfig | None = None,
+                    class_names: dict[str, str] | None = None) -> StarMap:
+        """A facade over any runner with ``spec`` and ``run`` (a PyTorch model in evaluation, a test double)."""
+        self = cls.__new__(cls)
+        self.model_path = None
+        self.session = runner
+        self.pipeline = StarMapPipeline(runner, config, class_names)
+        return self
+
+    @property
+    def spec(self):
+        """The model's ``ModelSpec`` (input size, output grid, normalisation, templates)."""
+        return self.pipeline.spec
+
+    @property
+    def config(self) -> DecodeConfig:
+        return self.pipeline.config
+
+    def __call__(self, image_rgb: np.ndarray, boxes=None, config: DecodeConfig | None = None) -> FrameResult:
+        """Keypoints and orientations of every box in one RGB uint8 (H, W, 3) image (see the module doc)."""
+        return self.pipeline.process(image_rgb, boxes, config)
