@@ -7,8 +7,8 @@
 image pixels (0-based, x = column), or None (the whole image is one object). The result is a
 ``runtime.pipeline.FrameResult``: one ``ObjectResult`` per box, in input order, with keypoints in image pixels
 and the rotation from the object's canonical frame to the crop's view frame (``rotation_view``) and to the
-image's optical frame (``rotation_optical``; ``quaternion`` in geometry_msgs order x, y, z, w). The node, the bag tools and the evaluation run this
-same pipeline object.
+image's optical frame (``rotation_optical``; ``quaternion`` in geometry_msgs order x, y, z, w). The node, the
+bag tools and the evaluation run this same pipeline object.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ channels per cell (1x1 convolution) into the five StarMap channels: starmap = po
 colours scaled, depth = green - blue. Bright red squares in an image (``node_driver.blob_image``) therefore
 become keypoint peaks, and the node does the full work of a real model (crops, decoding, a viewpoint) at a
 fraction of the cost. Built with the ``onnx`` helper API (``onnx`` comes with the dev extras). The tests'
-model builders (``test/node/tiny_model.py``) use the same ``pooled_model`` / ``finish_model`` / ``save_model``.
+model builders (``test/runtime/tiny_model.py``) use the same ``pooled_model`` / ``finish_model`` / ``save_model``.
 """
 
 from __future__ import annotations

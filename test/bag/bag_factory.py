@@ -12,7 +12,7 @@ from starmap_ros.bag import messages
 from starmap_ros.bag.writer import BagWriter
 from starmap_ros.core.geometry import quaternion_from_matrix, rotation_from_viewpoint, view_to_optical
 from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
-from test.node.tiny_model import build_tiny_model
+from test.runtime.tiny_model import build_tiny_model
 
 WIDTH, HEIGHT = 128, 96
 PERIOD_NS = 100_000_000

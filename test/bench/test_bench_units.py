@@ -11,7 +11,7 @@ from bench.report import render_markdown
 from bench.roofline import onnx_gflop
 from bench.targets import evaluate_targets, margin_text
 from bench.timing import inverted, measure_interleaved, scaled, summarize
-from test.node.tiny_model import build_conv_model, conv_model_gflops
+from test.runtime.tiny_model import build_conv_model, conv_model_gflops
 
 CPUINFO = """processor\t: 0
 model name\t: Example CPU @ 2.0GHz

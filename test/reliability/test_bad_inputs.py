@@ -27,7 +27,6 @@ from starmap_ros.ros.pointcloud import PointCloudError
 from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
 from starmap_ros.runtime.session import ModelLoadError, StarMapSession
 from starmap_ros.tools.tiny_model import write_tiny_model
-from test.node.tiny_model import build_tiny_model
 from test.reliability import helpers
 from test.reliability.helpers import (
     GOOD_BOXES,
@@ -38,6 +37,7 @@ from test.reliability.helpers import (
     image_message,
     raw_image,
 )
+from test.runtime.tiny_model import build_tiny_model
 
 DOMAIN_ID = 81
 

@@ -17,8 +17,8 @@ from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS, diagnostic_array
 from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.tools.node_driver import NodeDriver, box_table
 from starmap_ros.tools.tiny_model import write_tiny_model
-from test.node.tiny_model import build_conv_model
 from test.reliability.helpers import GOOD_BOXES, InProcessNode, drop_delta, good_image, open_session
+from test.runtime.tiny_model import build_conv_model
 
 TINY_DOMAIN, SLOW_DOMAIN, IN_PROCESS_DOMAIN = 82, 83, 84
 

@@ -22,7 +22,7 @@ from starmap_ros.ros.image_codec import (
     image_to_array,
     raw_image_view,
 )
-from test.node.vision_msgs_defs import cdr_round_trip, make_header, typestore
+from test.ros.vision_msgs_defs import cdr_round_trip, make_header, typestore
 
 CHANNELS = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}
 

@@ -10,7 +10,7 @@ blobs in an image become keypoint peaks.
 measurements (no meaningful output).
 
 Run as a script to write either model to a file, and optionally time the pipeline on it:
-``python -m test.node.tiny_model OUT.onnx [--conv] [--bench 1 8]``.
+``python -m test.runtime.tiny_model OUT.onnx [--conv] [--bench 1 8]``.
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from starmap_ros.ros.dds_env import dds_environment
-from test.node.tiny_model import build_tiny_model
+from test.runtime.tiny_model import build_tiny_model
 
 REPO = Path(__file__).resolve().parents[2]
 DOMAIN_ID = 48

@@ -13,7 +13,7 @@ from starmap_ros.core.geometry import VIEW_TO_OPTICAL, quaternion_from_matrix
 from starmap_ros.runtime.model_spec import IMAGENET_STD
 from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
 from starmap_ros.runtime.session import StarMapSession
-from test.node.tiny_model import build_tiny_model, tiny_model_reference
+from test.runtime.tiny_model import build_tiny_model, tiny_model_reference
 
 S, G, CELL = 64, 16, 4
 # starmap = normalised red; canview = (normalised green, normalised blue scaled to green's units, 0); depth 0.

@@ -18,7 +18,7 @@ from starmap_ros.ros.pointcloud import (
     pointcloud2_to_structured,
     structured_to_pointcloud2,
 )
-from test.node.vision_msgs_defs import cdr_round_trip, make_header, typestore
+from test.ros.vision_msgs_defs import cdr_round_trip, make_header, typestore
 
 ALL_TYPES = np.dtype([("a", "i1"), ("b", "u1"), ("c", "<i2"), ("d", "<u2"), ("e", "<i4"), ("f", "<u4"),
                       ("g", "<f4"), ("h", "<f8")])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from starmap_ros.ros.parameters import PARAMETERS, NodeSettings, int8_sibling
-from test.node.tiny_model import build_tiny_model
+from test.runtime.tiny_model import build_tiny_model
 
 DOMAIN_ID = 93
 

@@ -9,7 +9,7 @@ from onnx import TensorProto, helper
 
 from starmap_ros.runtime.model_spec import ModelSpec
 from starmap_ros.runtime.session import ModelLoadError, StarMapSession
-from test.node.tiny_model import build_conv_model, build_tiny_model, tiny_model_reference
+from test.runtime.tiny_model import build_conv_model, build_tiny_model, tiny_model_reference
 
 
 @pytest.fixture(scope="module")

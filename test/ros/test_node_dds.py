@@ -3,7 +3,7 @@ the node process (``python -m starmap_ros.ros.node --ros-args --params-file ...`
 checks the outputs against StarMapPipeline on the same inputs, changes peak_threshold at run time through the
 node's set_parameters service, reads /diagnostics and the declared parameters, and stops the node with SIGINT.
 
-Run as ``python -m test.node.test_node_dds publish`` it is the publisher process.
+Run as ``python -m test.ros.test_node_dds publish`` it is the publisher process.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from starmap_ros.ros.result_messages import PinholeCamera, keypoint_table, objec
 from starmap_ros.runtime.model_spec import IMAGENET_STD
 from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
 from starmap_ros.runtime.session import StarMapSession
-from test.node.tiny_model import build_tiny_model
+from test.runtime.tiny_model import build_tiny_model
 
 REPO = Path(__file__).resolve().parents[2]
 DOMAIN_ID = 47
@@ -291,7 +291,7 @@ def test_node_over_dds(tmp_path):
     params = _params_file(tmp_path, model)
     node = _start(["-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(params),
                    "-p", "detections_type:=box_table"], tmp_path / "node.log")
-    publisher = _start(["-m", "test.node.test_node_dds", "publish", "--rate", "5"],
+    publisher = _start(["-m", "test.ros.test_node_dds", "publish", "--rate", "5"],
                        tmp_path / "publisher.log")
     listener = None
     try:
@@ -405,7 +405,7 @@ def test_node_latency(tmp_path, objects):
     params = _params_file(tmp_path, model)
     node = _start(["-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(params),
                    "-p", "detections_type:=box_table", "-p", "threads:=2"], tmp_path / "node.log")
-    publisher = _start(["-m", "test.node.test_node_dds", "publish", "--rate", "10",
+    publisher = _start(["-m", "test.ros.test_node_dds", "publish", "--rate", "10",
                         "--objects", str(objects)], tmp_path / "publisher.log")
     listener = None
     try:
