@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: venv test test-long lint samples demo soak bench data train model clean
+.PHONY: venv vision-msgs test test-long lint samples demo soak bench data train model clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -15,15 +15,22 @@ $(STAMP): setup.py setup.cfg package.xml
 
 venv: $(STAMP)
 
+## make vision-msgs: build the packaged vision_msgs interfaces (starmap_ros/interfaces/vision_msgs) into .venv when
+## `import vision_msgs` fails (no wheel exists); a system ROS install keeps its own. Build files go to build/.
+VISION_MSGS_BUILD := build/vision_msgs
+vision-msgs: venv
+	@$(PY) -c "import vision_msgs.msg" 2>/dev/null && echo "vision_msgs: already importable, nothing to build" \
+		|| bash starmap_ros/interfaces/build_vision_msgs.sh $(VENV) $(VISION_MSGS_BUILD)
+
 lint: venv
 	$(VENV)/bin/ruff check starmap_ros training test launch
 
 ## make test: lint + the default test suite (everything but the `long` marker); CI runs this.
-test: venv lint
-	$(PY) -m pytest -q -m "not long" $(PYTEST_ARGS)
+test: venv lint vision-msgs
+	STARMAP_REQUIRE_VISION_MSGS=1 $(PY) -m pytest -q -m "not long" $(PYTEST_ARGS)
 
 ## make test-long: the minutes-long checks (long fuzzing and full runs).
-test-long: venv
+test-long: venv vision-msgs
 	$(PY) -m pytest -q -m long $(PYTEST_ARGS)
 
 ## make samples: a contact sheet of synthetic samples with keypoints and axes, docs/samples.png.
@@ -73,7 +80,7 @@ bench: venv
 
 ## make demo: generate the demo bag, run the shipped model over it, evaluate, tune the threshold, write a report.
 DEMO := data/demo
-demo: venv
+demo: venv vision-msgs
 	$(PY) -m training.demo_bag --out $(DEMO)/demo_bag --storage mcap --seconds 5 --rate 10 --seed 0 --overwrite
 	$(VENV)/bin/starmap-bag run $(DEMO)/demo_bag --out $(DEMO)/run --params config/starmap.yaml --overwrite
 	$(VENV)/bin/starmap-bag eval $(DEMO)/run --gt $(DEMO)/demo_bag

@@ -26,7 +26,9 @@ setup(
     license="Apache-2.0",
     python_requires=">=3.10",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "training", "training.*"]),
-    package_data={PACKAGE: ["models/*.onnx", "models/*.json", "models/*.md"]},
+    package_data={PACKAGE: ["models/*.onnx", "models/*.json", "models/*.md", "interfaces/COLCON_IGNORE",
+                           "interfaces/*.sh", "interfaces/vision_msgs/*.txt", "interfaces/vision_msgs/*.xml",
+                           "interfaces/vision_msgs/msg/*.msg"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

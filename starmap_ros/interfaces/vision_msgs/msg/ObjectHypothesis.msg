@@ -1,0 +1,3 @@
+# A class id and its score.
+string class_id
+float64 score
