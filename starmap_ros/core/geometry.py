@@ -160,3 +160,50 @@ def matrix_from_quaternion(quaternion) -> np.ndarray:
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ])
+
+
+def skew(vector) -> np.ndarray:
+    """Cross-product matrix (3, 3) of a 3-vector: ``skew(a) @ b == np.cross(a, b)``."""
+    x, y, z = np.asarray(vector, dtype=np.float64).reshape(3)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def so3_exp(rotation_vector) -> np.ndarray:
+    """Rotation matrix (3, 3) of a rotation vector (axis * angle, radians), Rodrigues' formula.
+
+    Exactly the identity for the zero vector; a Taylor form keeps full precision for tiny angles.
+    """
+    omega = np.asarray(rotation_vector, dtype=np.float64).reshape(-1)
+    if omega.shape != (3,) or not np.all(np.isfinite(omega)):
+        raise ValueError(f"so3_exp: need a finite 3-vector (radians), got {omega.tolist()}")
+    angle = float(np.linalg.norm(omega))
+    k = skew(omega)
+    if angle < 1e-8:
+        return np.eye(3) + k + 0.5 * k @ k
+    return np.eye(3) + (np.sin(angle) / angle) * k + ((1.0 - np.cos(angle)) / angle**2) * k @ k
+
+
+def so3_log(rotation) -> np.ndarray:
+    """Rotation vector (3,) (axis * angle, angle in [0, pi] radians) of a rotation matrix (3, 3).
+
+    Inverse of ``so3_exp``; its norm is the geodesic angle of ``rotation_error(I, rotation)``. Near pi the
+    axis comes from the symmetric part (the antisymmetric part vanishes there), its sign from what is left.
+    """
+    r = np.asarray(rotation, dtype=np.float64)
+    if r.shape != (3, 3) or not np.all(np.isfinite(r)):
+        raise ValueError(f"so3_log: need a finite (3, 3) rotation, got shape {r.shape}")
+    vee = 0.5 * np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])  # sin(angle) * axis
+    sin_angle = float(np.linalg.norm(vee))
+    cos_angle = (np.trace(r) - 1.0) / 2.0
+    angle = float(np.arctan2(sin_angle, cos_angle))
+    if angle < 1e-8:
+        return vee  # angle / sin(angle) = 1 to double precision
+    if angle < np.pi - 1e-4:
+        return vee * (angle / sin_angle)
+    # (R + R^T) / 2 - cos(angle) I = (1 - cos(angle)) n n^T: take its largest column as the axis.
+    outer = (0.5 * (r + r.T) - cos_angle * np.eye(3)) / (1.0 - cos_angle)
+    column = int(np.argmax(np.diag(outer)))
+    axis = outer[:, column] / np.sqrt(max(outer[column, column], 1e-300))
+    if axis @ vee < 0:
+        axis = -axis
+    return axis * angle

@@ -1,0 +1,128 @@
+"""Temporal filtering of one track's orientation on SO(3): confidence-weighted geodesic updates with jump gating.
+
+Each accepted measurement M moves the state R along the geodesic toward it,
+``R <- R @ so3_exp(k * so3_log(R^T @ M))`` with gain ``k = base_gain * confidence`` (an exponential moving average
+on the rotation group; it does not depend on the frame the rotations are written in). A measurement further than
+``gate_angle`` from the state is held back (the output stays) as a likely outlier such as a front/back flip; when
+``jump_frames`` such measurements in a row agree with each other (each within ``gate_angle`` of the previous one),
+the object really turned and the state jumps to the latest one. ``base_gain`` is ``FilterConfig.gain`` or, with
+a time constant, ``1 - exp(-dt / time_constant_s)`` from the stamps, so the smoothing is the same at any rate.
+
+Symmetric objects: an ``equivalents`` callable (rotation -> rotations equivalent under the object's symmetry)
+lets the filter compare the state with the closest equivalent of each measurement; without one there is none.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from starmap_ros.core.geometry import rotation_error, so3_exp, so3_log
+
+Equivalents = Callable[[np.ndarray], Sequence[np.ndarray]]
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Settings of the SO(3) filter and of the tracker that owns one filter per track.
+
+    gain: fraction of the way toward a confidence-1 measurement per update, in (0, 1] (1 = no smoothing);
+    time_constant_s: if set (> 0 s), replaces ``gain`` by 1 - exp(-dt / time_constant_s) with dt from the stamps;
+    gate_angle: radians, measurements further than this from the state are held back as outliers;
+    jump_frames: consecutive held-back, mutually consistent measurements after which the jump is accepted (>= 1);
+    track_timeout: seconds without a detection after which a track is dropped;
+    min_iou: box overlap (intersection over union) needed to match a detection without id to a track, in (0, 1].
+    """
+
+    gain: float = 0.3
+    time_constant_s: float | None = None
+    gate_angle: float = math.radians(30.0)
+    jump_frames: int = 3
+    track_timeout: float = 1.0
+    min_iou: float = 0.3
+
+    def __post_init__(self) -> None:
+        checks = [
+            (math.isfinite(self.gain) and 0.0 < self.gain <= 1.0, "gain must be in (0, 1] (1 = no smoothing)"),
+            (self.time_constant_s is None or (math.isfinite(self.time_constant_s) and self.time_constant_s > 0),
+             "time_constant_s must be > 0 seconds or None (use gain)"),
+            (math.isfinite(self.gate_angle) and 0.0 < self.gate_angle <= math.pi,
+             "gate_angle must be in (0, pi] radians"),
+            (int(self.jump_frames) == self.jump_frames and self.jump_frames >= 1,
+             "jump_frames must be an integer >= 1"),
+            (math.isfinite(self.track_timeout) and self.track_timeout > 0, "track_timeout must be > 0 seconds"),
+            (math.isfinite(self.min_iou) and 0.0 < self.min_iou <= 1.0, "min_iou must be in (0, 1]"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(f"FilterConfig: {message}; got {self}")
+
+
+def _as_rotation(rotation) -> np.ndarray:
+    r = np.asarray(rotation, dtype=np.float64)
+    if r.shape != (3, 3) or not np.all(np.isfinite(r)):
+        raise ValueError(f"OrientationFilter: a measurement must be a finite (3, 3) rotation, got shape {r.shape}")
+    u, _, vt = np.linalg.svd(r)
+    if np.linalg.det(u @ vt) < 0 or not np.allclose(u @ vt, r, atol=1e-6):
+        raise ValueError("OrientationFilter: a measurement must be a proper rotation matrix (R^T R = I, det = +1)")
+    return r
+
+
+class OrientationFilter:
+    """The filtered orientation of one track. Rotations (3, 3) in any fixed frame (the tracker uses the optical
+    frame); confidence in [0, 1] (None = 1); stamps in nanoseconds (needed only with ``time_constant_s``)."""
+
+    def __init__(self, config: FilterConfig | None = None, equivalents: Equivalents | None = None):
+        self.config = config or FilterConfig()
+        self.equivalents = equivalents
+        self.rotation: np.ndarray | None = None
+        self.gated_frames = 0
+        self._last_gated: np.ndarray | None = None
+        self._last_stamp_ns: int | None = None
+
+    def _closest_equivalent(self, measurement: np.ndarray) -> np.ndarray:
+        if self.equivalents is None or self.rotation is None:
+            return measurement
+        candidates = [measurement, *[np.asarray(c, dtype=np.float64) for c in self.equivalents(measurement)]]
+        return min(candidates, key=lambda c: rotation_error(self.rotation, c))
+
+    def _base_gain(self, stamp_ns: int | None) -> float:
+        tau = self.config.time_constant_s
+        if tau is None:
+            return self.config.gain
+        if stamp_ns is None or self._last_stamp_ns is None:
+            raise ValueError("OrientationFilter: time_constant_s needs a stamp (ns) with every measurement")
+        dt = max(int(stamp_ns) - self._last_stamp_ns, 0) * 1e-9
+        return 1.0 - math.exp(-dt / tau)
+
+    def update(self, rotation, confidence: float | None = 1.0, stamp_ns: int | None = None) -> np.ndarray:
+        """Feed one measurement; returns the filtered rotation (3, 3) (a copy). The first one is taken as is."""
+        measurement = self._closest_equivalent(_as_rotation(rotation))
+        weight = 1.0 if confidence is None or not math.isfinite(confidence) else min(max(confidence, 0.0), 1.0)
+        if self.rotation is None:
+            self.rotation = measurement.copy()
+        elif rotation_error(self.rotation, measurement) > self.config.gate_angle:
+            self._hold_back(measurement)
+        else:
+            self.gated_frames, self._last_gated = 0, None
+            step = self._base_gain(stamp_ns) * weight
+            if step > 0:
+                self.rotation = self.rotation @ so3_exp(step * so3_log(self.rotation.T @ measurement))
+        if stamp_ns is not None:
+            self._last_stamp_ns = int(stamp_ns)
+        return self.rotation.copy()
+
+    def _hold_back(self, measurement: np.ndarray) -> None:
+        consistent = self._last_gated is None or rotation_error(self._last_gated, measurement) <= self.config.gate_angle
+        self.gated_frames = self.gated_frames + 1 if consistent else 1
+        self._last_gated = measurement
+        if self.gated_frames >= self.config.jump_frames:
+            self.rotation = measurement.copy()  # the jump persisted: the object really turned
+            self.gated_frames, self._last_gated = 0, None
+
+    def reset(self) -> None:
+        """Forget the state (the next measurement is taken as is)."""
+        self.rotation, self.gated_frames, self._last_gated, self._last_stamp_ns = None, 0, None, None

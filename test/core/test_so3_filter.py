@@ -1,0 +1,136 @@
+"""SO(3) exp/log and the per-track orientation filter: exactness, jitter, gating, jump acceptance, weighting."""
+
+import math
+
+import numpy as np
+import pytest
+
+from starmap_ros.core import geometry as g
+from starmap_ros.core.so3_filter import FilterConfig, OrientationFilter
+
+
+def random_rotation(rng):
+    return g.matrix_from_quaternion(rng.normal(size=4))
+
+
+def noisy(rotation, rng, sigma):
+    return rotation @ g.so3_exp(rng.normal(0, sigma, 3))
+
+
+def median_step(rotations):
+    """Median angle (rad) between consecutive rotations."""
+    return float(np.median([g.rotation_error(a, b) for a, b in zip(rotations[:-1], rotations[1:])]))
+
+
+def test_so3_exp_log_round_trip_and_angle():
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        r = random_rotation(rng)
+        v = g.so3_log(r)
+        np.testing.assert_allclose(g.so3_exp(v), r, atol=1e-9)
+        assert np.linalg.norm(v) == pytest.approx(g.rotation_error(np.eye(3), r), abs=1e-9)
+    for angle in (0.0, 1e-12, 1e-6, 0.5, np.pi - 1e-3, np.pi - 1e-6, np.pi):
+        axis = rng.normal(size=3)
+        axis /= np.linalg.norm(axis)
+        r = g.so3_exp(angle * axis)
+        np.testing.assert_allclose(g.so3_exp(g.so3_log(r)), r, atol=1e-9)
+        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(g.so3_exp([0, 0, np.pi / 2]), g.rot_z(np.pi / 2), atol=1e-15)
+    np.testing.assert_allclose(g.so3_log(g.rot_x(0.3)), [0.3, 0, 0], atol=1e-15)
+    with pytest.raises(ValueError, match="3-vector"):
+        g.so3_exp([1.0, 2.0])
+
+
+@pytest.mark.parametrize("bad", [dict(gain=0.0), dict(gain=1.5), dict(time_constant_s=0.0), dict(gate_angle=0.0),
+                                 dict(gate_angle=4.0), dict(jump_frames=0), dict(jump_frames=2.5),
+                                 dict(track_timeout=0.0), dict(min_iou=0.0), dict(gain=float("nan"))])
+def test_config_validation(bad):
+    with pytest.raises(ValueError, match="FilterConfig"):
+        FilterConfig(**bad)
+
+
+def test_exact_on_constant_noise_free_input():
+    truth = random_rotation(np.random.default_rng(1))
+    f = OrientationFilter(FilterConfig(gain=0.3))
+    for _ in range(50):
+        out = f.update(truth, 0.8)
+        np.testing.assert_array_equal(out, truth)
+
+
+def test_reduces_jitter_of_noisy_input_at_least_twice():
+    rng = np.random.default_rng(2)
+    truth = random_rotation(rng)
+    measurements = [noisy(truth, rng, math.radians(3.0)) for _ in range(300)]
+    f = OrientationFilter(FilterConfig(gain=0.3))
+    outputs = [f.update(m, 1.0) for m in measurements]
+    raw, filtered = median_step(measurements[20:]), median_step(outputs[20:])
+    assert filtered * 2 <= raw, (math.degrees(raw), math.degrees(filtered))
+    raw_err = np.median([g.rotation_error(m, truth) for m in measurements[20:]])
+    assert np.median([g.rotation_error(o, truth) for o in outputs[20:]]) < raw_err
+
+
+def test_follows_a_real_ninety_degree_turn_within_jump_frames():
+    rng = np.random.default_rng(3)
+    before = random_rotation(rng)
+    after = before @ g.rot_z(np.pi / 2)
+    config = FilterConfig(gain=0.3, gate_angle=math.radians(30), jump_frames=4)
+    f = OrientationFilter(config)
+    for _ in range(10):
+        f.update(before)
+    outputs = [f.update(after) for _ in range(config.jump_frames)]
+    for held in outputs[:-1]:  # gated: the old orientation is held
+        assert g.rotation_error(held, before) < 1e-12
+    assert g.rotation_error(outputs[-1], after) < 1e-12
+    assert g.rotation_error(f.update(after), after) < 1e-12
+
+
+def test_single_flips_and_inconsistent_outliers_are_rejected():
+    rng = np.random.default_rng(4)
+    truth = random_rotation(rng)
+    f = OrientationFilter(FilterConfig(jump_frames=2))
+    f.update(truth)
+    flipped = truth @ g.rot_z(np.pi)
+    assert g.rotation_error(f.update(flipped), truth) < 1e-12  # one flip: held back
+    assert g.rotation_error(f.update(truth), truth) < 1e-12  # and forgotten
+    for k in range(6):  # outliers that disagree with each other never add up to a jump
+        outlier = truth @ (g.rot_x(np.pi / 2) if k % 2 else g.rot_z(-np.pi / 2))  # 120 deg apart
+        assert g.rotation_error(f.update(outlier), truth) < 1e-12
+
+
+def test_confidence_weights_the_step():
+    start = np.eye(3)
+    target = g.rot_z(0.2)
+    for confidence, expected in [(1.0, 0.25 * 0.2), (0.5, 0.125 * 0.2), (0.0, 0.0), (None, 0.25 * 0.2)]:
+        f = OrientationFilter(FilterConfig(gain=0.25))
+        f.update(start)
+        out = f.update(target, confidence)
+        assert g.rotation_error(out, start) == pytest.approx(expected, abs=1e-12)
+        assert g.rotation_error(out, start) + g.rotation_error(out, target) == pytest.approx(0.2, abs=1e-12)
+
+
+def test_time_constant_gain_from_stamps():
+    f = OrientationFilter(FilterConfig(time_constant_s=0.5))
+    f.update(np.eye(3), stamp_ns=0)
+    out = f.update(g.rot_x(0.1), stamp_ns=250_000_000)  # dt = 0.25 s
+    assert g.rotation_error(out, np.eye(3)) == pytest.approx((1 - math.exp(-0.5)) * 0.1, abs=1e-12)
+    with pytest.raises(ValueError, match="stamp"):
+        f.update(np.eye(3))
+
+
+def test_symmetry_hook_picks_the_closest_equivalent():
+    truth = g.rot_x(0.4)
+    f = OrientationFilter(FilterConfig(jump_frames=1), equivalents=lambda r: [r @ g.rot_z(np.pi)])
+    f.update(truth)
+    out = f.update(truth @ g.rot_z(np.pi))  # the same pose of a 2-fold symmetric object: no jump
+    assert g.rotation_error(out, truth) < 1e-12
+
+
+def test_rejects_bad_measurements():
+    f = OrientationFilter()
+    with pytest.raises(ValueError, match="finite"):
+        f.update(np.full((3, 3), np.nan))
+    with pytest.raises(ValueError, match="proper rotation"):
+        f.update(np.diag([1.0, 1.0, -1.0]))
+    f.update(np.eye(3))
+    f.reset()
+    assert f.rotation is None

@@ -1,0 +1,145 @@
+"""Confidence calibration: logistic fit, isotonic (PAV), ECE, AUROC, coverage, covariance table, CLI."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from starmap_ros.core.confidence import FEATURE_NAMES, ConfidenceModel
+from training import calibrate as cal
+
+F = len(FEATURE_NAMES)
+TRUE_W = np.zeros(F)
+TRUE_W[[0, 3, 6]] = [-2.0, 1.5, 0.8]
+TRUE_B = 0.4
+
+
+def true_probability(x):
+    return 1.0 / (1.0 + np.exp(-(x @ TRUE_W + TRUE_B)))
+
+
+def synthetic_npz(path, n=12000, seed=0, with_vectors=True):
+    """Features ~ N(mu, sigma); P(error < 30 deg) follows a known logistic curve of three of them."""
+    rng = np.random.default_rng(seed)
+    mu, sigma = rng.normal(0, 3, F), rng.uniform(0.5, 4.0, F)
+    z = rng.normal(size=(n, F))
+    x = mu + sigma * z
+    good = rng.uniform(size=n) < true_probability(z)
+    angle = np.where(good, rng.uniform(0, math.radians(29.9), n), rng.uniform(math.radians(30.1), np.pi, n))
+    axis = rng.normal(size=(n, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    split = rng.choice(["train", "calib", "test"], size=n, p=[0.5, 0.25, 0.25])
+    arrays = dict(features=x, feature_names=np.array(FEATURE_NAMES), errors=angle, split=split,
+                  group=np.where(rng.uniform(size=n) < 0.5, "procedural", "novel"))
+    if with_vectors:
+        arrays["error_vectors"] = axis * angle[:, None]
+    np.savez(path, **arrays)
+    return z, mu, sigma, good
+
+
+def test_logistic_fit_recovers_known_weights():
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(20000, 2))
+    y = rng.uniform(size=20000) < 1 / (1 + np.exp(-(1.5 * x[:, 0] - 2.0 * x[:, 1] + 0.5)))
+    w, b = cal.fit_logistic(x, y, l2=1e-6)
+    np.testing.assert_allclose(w, [1.5, -2.0], atol=0.1)
+    assert b == pytest.approx(0.5, abs=0.08)
+
+
+def test_calibration_fit_recovers_a_known_probability_curve(tmp_path):
+    z, mu, sigma, _ = synthetic_npz(tmp_path / "f.npz")
+    data = cal.load_calibration_data(tmp_path / "f.npz")
+    model = cal.fit_confidence_model(data)
+    grid = np.random.default_rng(2).normal(size=(2000, F))
+    fitted = model.predict(mu + sigma * grid)
+    assert np.mean(np.abs(fitted - true_probability(grid))) < 0.04
+    assert np.all(np.diff(model.isotonic_y) >= 0) and model.info["calibrated_on"] == "calib"
+    report, _, _ = cal.evaluate_model(model, data)
+    assert report["evaluated_on"] == "test" and report["all"]["ece"] < 0.05 and report["all"]["auroc"] > 0.8
+    assert set(report) == {"evaluated_on", "all", "group:novel", "group:procedural"}
+
+
+def test_isotonic_is_monotone_and_pools_violators():
+    x, y = cal.fit_isotonic([1.0, 2.0, 3.0, 4.0], [1, 0, 1, 1])
+    np.testing.assert_allclose(np.interp([1, 2, 3, 4], x, y), [0.5, 0.5, 1.0, 1.0])
+    x, y = cal.fit_isotonic([0.2, 0.2, 0.7], [1, 0, 1])  # equal scores are one point
+    np.testing.assert_allclose(x, [0.2, 0.7])
+    np.testing.assert_allclose(y, [0.5, 1.0])
+    rng = np.random.default_rng(3)
+    s = rng.uniform(size=500)
+    labels = rng.uniform(size=500) < s
+    x, y = cal.fit_isotonic(s, labels)
+    assert np.all(np.diff(x) > 0) and np.all(np.diff(y) >= 0)
+    sse = np.sum((np.interp(s, x, y) - labels) ** 2)
+    # the least-squares monotone fit beats every other monotone function of s, e.g. the true curve or a constant
+    assert sse <= np.sum((s - labels) ** 2) and sse <= np.sum((labels.mean() - labels) ** 2)
+    assert 2 < len(np.unique(y)) < 100
+
+
+def test_ece_of_calibrated_and_miscalibrated_predictors():
+    np.testing.assert_allclose(cal.expected_calibration_error([0.2, 0.2, 0.8, 0.8], [0, 0, 1, 1], bins=2), 0.2)
+    rng = np.random.default_rng(4)
+    p = rng.uniform(size=50000)
+    y = rng.uniform(size=50000) < p
+    assert cal.expected_calibration_error(p, y) < 0.015
+    assert cal.expected_calibration_error(p**4, y) > 0.2
+    assert cal.expected_calibration_error(np.full(50000, 0.9), y) == pytest.approx(0.4, abs=0.01)
+
+
+def test_auroc_known_cases():
+    assert cal.auroc([0.1, 0.2, 0.8, 0.9], [0, 0, 1, 1]) == 1.0
+    assert cal.auroc([0.9, 0.8, 0.2, 0.1], [0, 0, 1, 1]) == 0.0
+    assert cal.auroc([0.1, 0.4, 0.35, 0.8], [0, 0, 1, 1]) == pytest.approx(0.75)  # 3 of 4 pairs ordered
+    assert cal.auroc([0.5, 0.5, 0.5], [0, 1, 1]) == 0.5
+    assert math.isnan(cal.auroc([0.1, 0.2], [1, 1]))
+    np.testing.assert_allclose(cal.average_ranks([3.0, 1.0, 3.0, 2.0]), [3.5, 1.0, 3.5, 2.0])
+
+
+def test_accuracy_at_coverage():
+    conf = [0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0]
+    errors = np.radians([5, 10, 50, 5, 60, 5, 70, 80, 90, 100])
+    np.testing.assert_allclose(cal.accuracy_at_coverage(conf, errors, (0.2, 0.5, 1.0)), [1.0, 0.6, 0.4])
+    with pytest.raises(ValueError, match="coverages"):
+        cal.accuracy_at_coverage(conf, errors, (0.0,))
+
+
+def test_covariance_table_is_psd_and_tracks_the_errors():
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        p = rng.uniform(size=300)
+        centres, matrices = cal.fit_covariance_table(p, None, rng.normal(size=(300, 3)) * rng.uniform(0, 1, 3), 6)
+        assert np.all(np.diff(centres) > 0)
+        for m in matrices:
+            np.testing.assert_allclose(m, m.T, atol=1e-15)
+            assert np.linalg.eigvalsh(m)[0] >= -1e-12
+    p = rng.uniform(size=4000)
+    angle = (1.0 - p) * 0.5  # confident objects have small errors
+    centres, matrices = cal.fit_covariance_table(p, angle, None, 4)
+    traces = np.trace(matrices, axis1=1, axis2=2)
+    assert np.all(np.diff(traces) < 0)
+    np.testing.assert_allclose(matrices[:, 0, 1], 0.0)  # isotropic without error vectors
+    centres, _ = cal.fit_covariance_table(np.full(100, 0.5), np.ones(100), None, 5)
+    assert centres.tolist() == [0.5]  # equal probabilities merge into one entry
+
+
+def test_cli_writes_model_and_plot(tmp_path, capsys):
+    synthetic_npz(tmp_path / "f.npz", n=3000)
+    out, png = tmp_path / "model_confidence.json", tmp_path / "rel.png"
+    assert cal.main(["--features", str(tmp_path / "f.npz"), "--out", str(out), "--plot", str(png)]) == 0
+    model = ConfidenceModel.load(out)
+    assert model.feature_names == FEATURE_NAMES and model.info["metrics"]["evaluated_on"] == "test"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads(capsys.readouterr().out)["all"]["n"] == model.info["metrics"]["all"]["n"]
+    for p in np.linspace(0, 1, 11):
+        assert np.linalg.eigvalsh(model.rotation_covariance(p))[0] >= -1e-12
+
+
+def test_cli_rejects_other_feature_names(tmp_path, capsys):
+    np.savez(tmp_path / "bad.npz", features=np.zeros((4, 2)), feature_names=np.array(["a", "b"]),
+             errors=np.zeros(4), split=np.array(["train"] * 4))
+    assert cal.main(["--features", str(tmp_path / "bad.npz"), "--out", str(tmp_path / "m.json")]) == 2
+    assert "differ from this code's" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_info:
+        cal.main(["--help"])
+    assert exit_info.value.code == 0

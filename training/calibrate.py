@@ -1,0 +1,339 @@
+"""Fit the orientation-confidence model (``starmap_ros.core.confidence.ConfidenceModel``) and measure it.
+
+Input: an .npz of held-out objects with ``features`` (N, F) in the order of ``feature_names`` (F,),
+``errors`` (N,) rotation errors in radians (NaN = no estimate; such rows are left out: an object without an
+estimate gets no confidence), ``split`` (N,) strings ``train`` / ``calib`` / ``test`` and optionally
+``error_vectors`` (N, 3) ``so3_log(R_true @ R_pred^T)`` in the optical frame (rad) and ``group`` (N,) strings
+(e.g. procedural / real_mesh / novel) for per-group figures.
+
+Fit: standardisation and an L2 logistic regression (Newton / IRLS) on ``train`` for the label
+"error < max_error" (30 deg); then, on ``calib`` (``train`` when there is none), an isotonic calibration of the
+logistic probability (pool adjacent violators) and the covariance table (equal-count bins of the calibrated
+probability, mean outer product of the error vectors per bin; without error vectors mean(angle^2) / 3 per axis).
+Metrics on ``test`` (else ``calib``, else ``train``; the report says which): expected calibration error over
+equal-count bins, AUROC (rank-based, ties at mid-rank), Acc@pi/6 of the most confident fraction of objects.
+
+    python -m training.calibrate --features F.npz --out model_confidence.json --plot reliability.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from starmap_ros.core.confidence import DEFAULT_MAX_ERROR, FEATURE_NAMES, ConfidenceModel, sigmoid
+
+COVERAGES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+
+
+def fit_logistic(x, y, l2: float = 1e-3, max_iter: int = 100, tol: float = 1e-10) -> tuple[np.ndarray, float]:
+    """Weights (F,) and bias of min mean log-loss + l2/2 |w|^2 (bias not penalised), by Newton steps (IRLS)
+    with step halving. x (N, F) (standardised), y (N,) in {0, 1}."""
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64).reshape(-1)
+    if x.ndim != 2 or x.shape[0] != y.shape[0] or x.shape[0] == 0:
+        raise ValueError(f"fit_logistic: need x (N, F) and y (N,) with N > 0; got {x.shape} and {y.shape}")
+    design = np.column_stack([x, np.ones(len(y))])
+    penalty = np.full(design.shape[1], float(l2))
+    penalty[-1] = 0.0
+    theta = np.zeros(design.shape[1])
+
+    def loss(t):
+        z = design @ t
+        return float(np.mean(np.logaddexp(0.0, z) - y * z) + 0.5 * np.sum(penalty * t * t))
+
+    current = loss(theta)
+    for _ in range(max_iter):
+        p = sigmoid(design @ theta)
+        grad = design.T @ (p - y) / len(y) + penalty * theta
+        hess = (design * (p * (1 - p))[:, None]).T @ design / len(y) + np.diag(penalty + 1e-12)
+        step = np.linalg.solve(hess, grad)
+        size = 1.0
+        while size > 1e-8 and loss(theta - size * step) > current:
+            size /= 2.0
+        theta = theta - size * step
+        new = loss(theta)
+        if abs(current - new) < tol:
+            break
+        current = new
+    return theta[:-1], float(theta[-1])
+
+
+def fit_isotonic(scores, labels) -> tuple[np.ndarray, np.ndarray]:
+    """Non-decreasing least-squares fit of labels on scores (pool adjacent violators).
+
+    Returns knots (x (K,) strictly increasing, y (K,) non-decreasing) for ``np.interp``: each pooled block
+    contributes its lowest and highest score at the block's mean label, so the fit is flat within a block and
+    linear between blocks; equal scores are pooled first.
+    """
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels, dtype=np.float64).reshape(-1)
+    if s.shape != y.shape or s.size == 0 or not np.all(np.isfinite(s)):
+        raise ValueError("fit_isotonic: need finite scores and labels of the same length (N > 0)")
+    unique, inverse = np.unique(s, return_inverse=True)
+    weight = np.bincount(inverse).astype(np.float64)
+    mean = np.bincount(inverse, weights=y) / weight
+    blocks: list[list[float]] = []  # [mean, weight, low score, high score]
+    for value, w, score in zip(mean, weight, unique):
+        blocks.append([value, w, score, score])
+        while len(blocks) > 1 and blocks[-2][0] > blocks[-1][0]:
+            b = blocks.pop()
+            a = blocks[-1]
+            a[0] = (a[0] * a[1] + b[0] * b[1]) / (a[1] + b[1])
+            a[1] += b[1]
+            a[3] = b[3]
+    xs, ys = [], []
+    for value, _, low, high in blocks:
+        xs.extend([low] if low == high else [low, high])
+        ys.extend([value] if low == high else [value, value])
+    return np.array(xs), np.array(ys)
+
+
+def fit_covariance_table(probabilities, errors, error_vectors=None, bins: int = 5
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """Covariance table: (B,) increasing mean probability per equal-count bin and (B, 3, 3) rad^2, the mean
+    outer product of the error vectors (N, 3) in the bin (PSD by construction); without vectors, isotropic with
+    mean(errors^2) / 3 per axis. Bins whose mean probability repeats are merged."""
+    p = np.asarray(probabilities, dtype=np.float64).reshape(-1)
+    err = np.asarray(errors, dtype=np.float64).reshape(-1)
+    if error_vectors is None:
+        outer = (err**2 / 3.0)[:, None, None] * np.eye(3)
+    else:
+        v = np.asarray(error_vectors, dtype=np.float64).reshape(-1, 3)
+        outer = np.einsum("ni,nj->nij", v, v)
+    if len(p) == 0 or len(outer) != len(p):
+        raise ValueError("fit_covariance_table: need as many error values as probabilities (N > 0)")
+    merged: list[np.ndarray] = []
+    for part in np.array_split(np.argsort(p, kind="stable"), min(int(bins), len(p))):
+        if merged and np.mean(p[part]) <= np.mean(p[merged[-1]]) + 1e-12:
+            merged[-1] = np.concatenate([merged[-1], part])  # equal probabilities: one table entry
+        else:
+            merged.append(part)
+    centres = [float(np.mean(p[part])) for part in merged]
+    matrices = [np.mean(outer[part], axis=0) for part in merged]
+    return np.array(centres), np.array(matrices)
+
+
+def reliability_bins(probabilities, labels, bins: int = 10) -> list[dict]:
+    """Equal-count bins of the predicted probability (sorted, split into ``bins`` near-equal parts): per bin
+    mean_confidence, accuracy (fraction of positives), count, low and high probability."""
+    p = np.asarray(probabilities, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels, dtype=np.float64).reshape(-1)
+    if p.shape != y.shape or p.size == 0:
+        raise ValueError("reliability_bins: need probabilities and labels of the same length (N > 0)")
+    order = np.argsort(p, kind="stable")
+    return [{"mean_confidence": float(p[part].mean()), "accuracy": float(y[part].mean()), "count": int(len(part)),
+             "low": float(p[part].min()), "high": float(p[part].max())}
+            for part in np.array_split(order, min(int(bins), p.size))]
+
+
+def expected_calibration_error(probabilities, labels, bins: int = 10) -> float:
+    """ECE over equal-count bins: sum over bins of count / N * |accuracy - mean confidence|."""
+    table = reliability_bins(probabilities, labels, bins)
+    total = sum(b["count"] for b in table)
+    return float(sum(b["count"] / total * abs(b["accuracy"] - b["mean_confidence"]) for b in table))
+
+
+def average_ranks(values) -> np.ndarray:
+    """1-based ranks of (N,) values, ties sharing their mean rank."""
+    v = np.asarray(values, dtype=np.float64).reshape(-1)
+    order = np.argsort(v, kind="stable")
+    sorted_v = v[order]
+    starts = np.flatnonzero(np.concatenate([[True], sorted_v[1:] != sorted_v[:-1]]))
+    ends = np.concatenate([starts[1:], [len(v)]])
+    ranks = np.empty(len(v))
+    for start, end in zip(starts, ends):
+        ranks[order[start:end]] = (start + 1 + end) / 2.0
+    return ranks
+
+
+def auroc(scores, labels) -> float:
+    """Area under the ROC curve of scores for binary labels: the probability that a random positive scores
+    above a random negative, ties counting one half (Mann-Whitney U from mid-ranks). NaN without both classes."""
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels).reshape(-1).astype(bool)
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    if s.shape != y.shape:
+        raise ValueError(f"auroc: {s.size} scores but {y.size} labels")
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    ranks = average_ranks(s)
+    return float((ranks[y].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+
+
+def accuracy_at_coverage(confidence, errors, coverages=COVERAGES, max_error: float = DEFAULT_MAX_ERROR
+                         ) -> np.ndarray:
+    """Acc@max_error (error <= bound) of the ceil(c * N) most confident objects, per coverage c in (0, 1]."""
+    conf = np.asarray(confidence, dtype=np.float64).reshape(-1)
+    err = np.asarray(errors, dtype=np.float64).reshape(-1)
+    correct = (err <= max_error)[np.argsort(-conf, kind="stable")]
+    out = []
+    for c in coverages:
+        if not 0 < c <= 1:
+            raise ValueError(f"accuracy_at_coverage: coverages must be in (0, 1], got {c}")
+        out.append(float(correct[: max(1, math.ceil(c * len(err)))].mean()) if len(err) else float("nan"))
+    return np.array(out)
+
+
+def confidence_metrics(probabilities, errors, max_error: float = DEFAULT_MAX_ERROR, bins: int = 10) -> dict:
+    """n, positive_rate, ece (equal-count bins), auroc and acc_at_coverage {coverage: Acc} of one set."""
+    p = np.asarray(probabilities, dtype=np.float64)
+    labels = np.asarray(errors) < max_error
+    acc = accuracy_at_coverage(p, errors, COVERAGES, max_error)
+    return {"n": int(p.size), "positive_rate": float(labels.mean()), "ece": expected_calibration_error(p, labels, bins),
+            "ece_bins": f"{bins} equal-count", "auroc": auroc(p, labels),
+            "acc_at_coverage": {f"{c:.1f}": float(a) for c, a in zip(COVERAGES, acc)}}
+
+
+@dataclass(frozen=True)
+class CalibrationData:
+    """Held-out objects: features (N, F), errors (N,) rad, split (N,) str, feature_names (F,), error_vectors
+    (N, 3) rad or None, group (N,) str or None. Rows without an estimate (NaN error or feature) are dropped."""
+
+    features: np.ndarray
+    errors: np.ndarray
+    split: np.ndarray
+    feature_names: tuple[str, ...]
+    error_vectors: np.ndarray | None = None
+    group: np.ndarray | None = None
+    dropped: int = 0
+
+    def subset(self, mask) -> CalibrationData:
+        vectors = None if self.error_vectors is None else self.error_vectors[mask]
+        group = None if self.group is None else self.group[mask]
+        return CalibrationData(self.features[mask], self.errors[mask], self.split[mask], self.feature_names,
+                               vectors, group, self.dropped)
+
+
+def load_calibration_data(path) -> CalibrationData:
+    """Read and check the .npz (see the module docstring); raises ValueError naming what is wrong."""
+    with np.load(path, allow_pickle=False) as npz:
+        missing = [k for k in ("features", "errors", "split", "feature_names") if k not in npz]
+        if missing:
+            raise ValueError(f"{path}: missing arrays {missing} (need features, errors, split, feature_names)")
+        arrays = {k: npz[k] for k in npz.files}
+    features = np.asarray(arrays["features"], dtype=np.float64)
+    n = len(arrays["errors"])
+    names = tuple(str(s) for s in arrays["feature_names"])
+    if features.shape != (n, len(names)) or len(arrays["split"]) != n:
+        raise ValueError(f"{path}: features {features.shape} must be (N, F) with N = {n} errors and splits and "
+                         f"F = {len(names)} feature names")
+    if names != FEATURE_NAMES:
+        raise ValueError(f"{path}: feature names {list(names)} differ from this code's {list(FEATURE_NAMES)}")
+    vectors = arrays.get("error_vectors")
+    if vectors is not None and np.shape(vectors) != (n, 3):
+        raise ValueError(f"{path}: error_vectors must be (N, 3) = ({n}, 3) rad, got {np.shape(vectors)}")
+    data = CalibrationData(features, np.asarray(arrays["errors"], dtype=np.float64),
+                           np.asarray(arrays["split"]).astype(str), names,
+                           None if vectors is None else np.asarray(vectors, dtype=np.float64),
+                           None if "group" not in arrays else np.asarray(arrays["group"]).astype(str))
+    keep = np.isfinite(data.errors) & np.all(np.isfinite(features), axis=1)
+    if data.error_vectors is not None:
+        keep &= np.all(np.isfinite(data.error_vectors), axis=1)
+    return CalibrationData(**{**data.subset(keep).__dict__, "dropped": int((~keep).sum())})
+
+
+def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool = True, covariance_bins: int = 5,
+                         max_error: float = DEFAULT_MAX_ERROR) -> ConfidenceModel:
+    """Fit on ``train`` (logistic) and ``calib`` (isotonic, covariance; ``train`` when absent)."""
+    train = data.subset(data.split == "train")
+    if len(train.errors) < 2 or len(np.unique(train.errors < max_error)) < 2:
+        raise ValueError("fit_confidence_model: the train split needs objects both below and above max_error")
+    calib = data.subset(data.split == "calib") if np.any(data.split == "calib") else train
+    mean = train.features.mean(axis=0)
+    std = train.features.std(axis=0)
+    std = np.where(std > 1e-12, std, 1.0)  # a constant feature keeps weight 0 and harms nothing
+    weights, bias = fit_logistic((train.features - mean) / std, train.errors < max_error, l2)
+    raw = ConfidenceModel(data.feature_names, mean, std, weights, bias, [0.5], [np.zeros((3, 3))],
+                          max_error=max_error)
+    raw_p = np.asarray(raw.logistic_probability(calib.features)).reshape(-1)
+    iso_x, iso_y = fit_isotonic(raw_p, calib.errors < max_error) if isotonic else (np.zeros(0), np.zeros(0))
+    calibrated = np.interp(raw_p, iso_x, iso_y) if isotonic else raw_p
+    cov_p, cov_m = fit_covariance_table(calibrated, calib.errors, calib.error_vectors, covariance_bins)
+    info = {"n_train": int(len(train.errors)), "n_calib": int(len(calib.errors)), "n_dropped": data.dropped,
+            "calibrated_on": "calib" if calib is not train else "train", "l2": l2}
+    return ConfidenceModel(data.feature_names, mean, std, weights, bias, cov_p, cov_m, iso_x, iso_y, max_error, info)
+
+
+def evaluate_model(model: ConfidenceModel, data: CalibrationData
+                   ) -> tuple[dict, np.ndarray, CalibrationData]:
+    """Metrics on ``test`` (else ``calib``, else ``train``), overall and per group; also the evaluated
+    objects' probabilities (M,) and the objects themselves."""
+    split = next(s for s in ("test", "calib", "train") if np.any(data.split == s))
+    held = data.subset(data.split == split)
+    p = np.asarray(model.predict(held.features)).reshape(-1)
+    report = {"evaluated_on": split, "all": confidence_metrics(p, held.errors, model.max_error)}
+    if held.group is not None:
+        for name in sorted(set(held.group)):
+            mask = held.group == name
+            report[f"group:{name}"] = confidence_metrics(p[mask], held.errors[mask], model.max_error)
+    return report, p, held
+
+
+def plot_reliability(path, probabilities, errors, max_error: float = DEFAULT_MAX_ERROR, bins: int = 10,
+                     title: str = "") -> None:
+    """PNG: reliability diagram (equal-count bins) with ECE, and Acc@max_error against coverage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    labels = np.asarray(errors) < max_error
+    table = reliability_bins(probabilities, labels, bins)
+    fig, (ax_rel, ax_cov) = plt.subplots(1, 2, figsize=(10, 4.5))
+    ax_rel.plot([0, 1], [0, 1], "k--", lw=1, label="perfect calibration")
+    ax_rel.plot([b["mean_confidence"] for b in table], [b["accuracy"] for b in table], "o-", label="model")
+    ece = expected_calibration_error(probabilities, labels, bins)
+    ax_rel.set(xlim=(0, 1), ylim=(0, 1), xlabel=f"predicted P(error < {math.degrees(max_error):.0f} deg)",
+               ylabel="observed fraction", title=f"reliability (ECE {ece:.3f}, {bins} equal-count bins)")
+    ax_rel.legend(loc="upper left")
+    coverages = np.linspace(0.05, 1.0, 20)
+    ax_cov.plot(coverages * 100, accuracy_at_coverage(probabilities, errors, coverages, max_error), "o-")
+    ax_cov.set(xlabel="coverage (most confident %)", ylabel=f"Acc@{math.degrees(max_error):.0f} deg", ylim=(0, 1.02),
+               title=f"AUROC {auroc(probabilities, labels):.3f}")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m training.calibrate", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--features", required=True, type=Path,
+                        help=".npz with features, feature_names, errors (rad), split; optional error_vectors, group")
+    parser.add_argument("--out", required=True, type=Path, help="model JSON to write (e.g. model_confidence.json)")
+    parser.add_argument("--plot", type=Path, default=None, help="reliability diagram PNG to write")
+    parser.add_argument("--l2", type=float, default=1e-3, help="L2 weight of the logistic regression (default 1e-3)")
+    parser.add_argument("--no-isotonic", action="store_true", help="skip the isotonic calibration step")
+    parser.add_argument("--covariance-bins", type=int, default=5, help="equal-count bins of the covariance table")
+    parser.add_argument("--max-error-deg", type=float, default=30.0, help="error bound of the probability (degrees)")
+    return parser
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        data = load_calibration_data(args.features)
+        model = fit_confidence_model(data, args.l2, not args.no_isotonic, args.covariance_bins,
+                                     math.radians(args.max_error_deg))
+    except (OSError, ValueError) as error:
+        print(f"calibrate: {error}", file=sys.stderr)
+        return 2
+    report, probabilities, held = evaluate_model(model, data)
+    model = ConfidenceModel(**{**model.__dict__, "info": {**model.info, "metrics": report}})
+    model.save(args.out)
+    if args.plot is not None:
+        plot_reliability(args.plot, probabilities, held.errors, model.max_error,
+                         title=f"orientation confidence on {report['evaluated_on']} (n = {len(held.errors)})")
+    print(json.dumps(report, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
