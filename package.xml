@@ -17,6 +17,11 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
+  <!-- launch/starmap.launch.py: launch and launch_ros are not on PyPI (nor in Debian), so the tests stand in for
+       them with test/ros/launch_harness.py, which interprets the launch file and starts the node as launch_ros
+       would; a ROS install (rosdep) provides the real ones. -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <!-- Optional at run time: the node uses vision_msgs when it is installed (detections_type: vision_msgs). -->
   <exec_depend>vision_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>

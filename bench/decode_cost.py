@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bench.models import BENCH_CATEGORY, BENCH_KEYPOINTS, bench_templates_json
+from bench.models import BENCH_CATEGORY, BENCH_KEYPOINTS, bench_templates
 from bench.timing import measure_interleaved, scaled, summarize
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.core.crop import crop_transform_for_box
@@ -73,7 +73,7 @@ def measure_decode_cost(
     """Milliseconds per object of ``process_outputs`` for frames of each size in ``objects``, plus the
     parts alone (decode, ids, solve) on one object; keypoints per object found."""
     cfg = config or DecodeConfig()
-    spec = ModelSpec(4 * grid, grid, templates_json=bench_templates_json())
+    spec = ModelSpec.for_model(4 * grid, grid, templates=bench_templates())
     pipeline = StarMapPipeline(_SpecOnly(spec), cfg)
     template = templates_from_json(spec.templates())[BENCH_CATEGORY]
     frames = {n: _frame(grid, n, seed + n) for n in objects}

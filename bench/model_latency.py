@@ -14,15 +14,13 @@ import numpy as np
 
 from bench.models import BenchModel, random_crops
 from bench.timing import measure_interleaved, ratio, scaled, summarize
-from starmap_ros.runtime.model_spec import ModelSpec
 from starmap_ros.runtime.session import StarMapSession
 
 BACKENDS = ("torch_eager", "ort_fp32", "ort_int8", "ort_fp32_spin")
 
 
 def _input(model: BenchModel, batch: int, seed: int) -> np.ndarray:
-    spec = ModelSpec(model.input_size, model.output_size)
-    return spec.normalize(random_crops(batch, model.input_size, seed))
+    return model.spec.normalize(random_crops(batch, model.input_size, seed))
 
 
 def _cases(model: BenchModel, sessions: dict, x: np.ndarray) -> tuple[dict, dict]:

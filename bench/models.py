@@ -12,7 +12,6 @@ pipeline assigns keypoint ids exactly as it does for a trained model.
 
 from __future__ import annotations
 
-import json
 import logging
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -42,10 +41,10 @@ BENCH_KEYPOINTS = np.array(
 )
 
 
-def bench_templates_json() -> str:
-    """The templates JSON of the bench models (``keypoint_ids.templates_from_json`` format)."""
+def bench_templates() -> dict:
+    """The templates JSON object of the bench models (``keypoint_ids.templates_from_json`` format)."""
     names = [f"kp{i}" for i in range(len(BENCH_KEYPOINTS))]
-    return json.dumps({"categories": {BENCH_CATEGORY: {"names": names, "points": BENCH_KEYPOINTS.tolist()}}})
+    return {"categories": {BENCH_CATEGORY: {"names": names, "points": BENCH_KEYPOINTS.tolist()}}}
 
 
 CELLS_PER_CROP = 8  # colour cells across a crop of the smooth noise below
@@ -99,16 +98,16 @@ def _quiet_root_logger():
         root.setLevel(level)
 
 
-def calibrate_starmap_head(model, size: int, seed: int, crops: int = 4, top: float = 1.0, twelfth: float = 0.3
-                           ) -> tuple[float, float]:
+def calibrate_starmap_head(model, spec: ModelSpec, seed: int, crops: int = 4, top: float = 1.0,
+                           twelfth: float = 0.3) -> tuple[float, float]:
     """Rescale the last stack's starmap output channel as a * x + b (its 1x1 head filter and bias) so that
     the median highest peak over ``crops`` noise crops maps to ``top`` and the 12th highest to ``twelfth``;
-    returns (a, b). ``model`` is a StackedHourglass in eval mode."""
+    returns (a, b). ``model`` is a network of ``training.model`` in eval mode, ``spec`` its ModelSpec."""
     import torch
 
     from starmap_ros.core.decode import find_peaks
 
-    x = torch.from_numpy(ModelSpec(size, size // 4).normalize(random_crops(crops, size, seed + 1000)))
+    x = torch.from_numpy(spec.normalize(random_crops(crops, spec.input_size, seed + 1000)))
     with torch.inference_mode():
         starmaps = model(x)[-1][:, 0].numpy()
     peaks = [find_peaks(m, -1e30)[2] for m in starmaps]
@@ -128,11 +127,12 @@ class BenchModel:
     """One preset ready to time: the torch module (eval mode), its FP32 ONNX file, its INT8 ONNX file."""
 
     preset: str
-    config: object  # training.presets.ModelConfig
-    torch_model: object  # training.hourglass.StackedHourglass, eval mode
+    config: object  # training.model.ModelConfig
+    torch_model: object  # the network (training.model.build_model), eval mode
+    spec: ModelSpec  # what both ONNX files carry as metadata
     fp32_path: Path
     int8_path: Path | None
-    torch_gflop: float  # convolution GFLOP per crop counted by torch hooks (training.hourglass.count_flops)
+    torch_gflop: float  # convolution GFLOP per crop counted by torch hooks (training.model.count_flops)
 
     @property
     def input_size(self) -> int:
@@ -157,22 +157,17 @@ def build_model(
     import torch
 
     from training.export import export_onnx
-    from training.hourglass import StackedHourglass, count_flops
+    from training.model import build_model, count_flops, spec_for
     from training.presets import get_preset
     from training.quantize import quantize_model
 
     config = get_preset(preset)
     torch.manual_seed(seed)
-    model = StackedHourglass(config).eval()
-    calibrate_starmap_head(model, config.input_size, seed)
+    model = build_model(config).eval()
+    spec = spec_for(config, {"preset": preset, "weights": f"random seed {seed}"}, bench_templates())
+    calibrate_starmap_head(model, spec, seed)
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    spec = ModelSpec(
-        input_size=config.input_size,
-        output_size=config.output_size,
-        config_json=json.dumps({"preset": preset, "weights": f"random seed {seed}"}),
-        templates_json=bench_templates_json(),
-    )
     fp32 = folder / f"{preset}.onnx"
     export_onnx(model, str(fp32), spec)
     int8_path = None
@@ -181,4 +176,4 @@ def build_model(
         reader = NoiseCalibrationReader(spec, calibration_batches, calibration_batch_size, seed)
         with _quiet_root_logger():
             quantize_model(str(fp32), str(int8_path), reader)
-    return BenchModel(preset, config, model, fp32, int8_path, count_flops(model) / 1e9)
+    return BenchModel(preset, config, model, spec, fp32, int8_path, count_flops(model) / 1e9)

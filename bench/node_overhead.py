@@ -19,9 +19,6 @@ node's ``peak_threshold`` such that the model finds about ``TARGET_PEAKS`` peaks
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
-import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -34,8 +31,9 @@ from bench.timing import summarize
 from starmap_ros.core.crop import crop_transform_for_box, warp_crop
 from starmap_ros.core.decode import find_peaks
 from starmap_ros.ros.dds_env import dds_environment
-from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE
 from starmap_ros.runtime.session import StarMapSession
+from starmap_ros.tools.node_driver import NodeDriver, box_table
+from starmap_ros.tools.node_process import LoggedProcess, NodeProcess, ros_process, stop_quietly
 
 REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 640, 480
@@ -89,94 +87,50 @@ def _params_file(folder: Path, model_path, threads: int, threshold: float, preci
     return path
 
 
-class _Client:
-    """This process's side: image and box-table publishers, ``~/poses`` and /diagnostics subscribers."""
-
-    def __init__(self, domain_id: int):
-        import rclpy
-        import rclpy.executors
-        from diagnostic_msgs.msg import DiagnosticArray
-        from geometry_msgs.msg import PoseArray
-        from sensor_msgs.msg import Image, PointCloud2
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
-        self.node = rclpy.create_node("bench_node_overhead", context=self.context)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.image_pub = self.node.create_publisher(Image, "/image", 10)
-        self.box_pub = self.node.create_publisher(PointCloud2, "/detections", 10)
-        self.arrivals: dict[int, int] = {}
-        self.diagnostics: list[tuple[float, dict]] = []
-        self.node.create_subscription(PoseArray, "/starmap_node/poses", self._on_poses, 10)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
-
-    def _on_poses(self, msg) -> None:
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self.arrivals[stamp] = time.time_ns()
-
-    def _on_diagnostics(self, msg) -> None:
-        if msg.status and msg.status[0].name.startswith("starmap_node"):
-            self.diagnostics.append((time.monotonic(), {kv.key: kv.value for kv in msg.status[0].values}))
-
-    def send(self, image_msg, boxes: np.ndarray) -> int:
-        """Publish the image and its box table with the current time as stamp; returns the stamp (ns)."""
-        from starmap_ros.ros.pointcloud import structured_to_pointcloud2
-
-        now = time.time_ns()
-        image_msg.header.stamp.sec, image_msg.header.stamp.nanosec = divmod(now, 1_000_000_000)
-        table = np.zeros(len(boxes), dtype=BOX_TABLE_DTYPE)
-        for i, box in enumerate(boxes):
-            table[i] = (*box, 0.9, 0)
-        self.box_pub.publish(structured_to_pointcloud2(table, image_msg.header))
-        self.image_pub.publish(image_msg)
-        return now
-
-    def wait_for(self, stamp: int, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        while stamp not in self.arrivals and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.01)
-        return stamp in self.arrivals
-
-    def idle(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+def _frames_total(driver: NodeDriver) -> int:
+    latest = driver.latest_diagnostics()
+    return latest.count("frames_total") if latest is not None else 0
 
 
-def _frames_total(client: _Client) -> int:
-    return int(client.diagnostics[-1][1]["frames_total"]) if client.diagnostics else 0
+def _send(driver: NodeDriver, image_msg, boxes: np.ndarray) -> int:
+    """Publish the image and its box table with the current time as stamp; returns the stamp (ns)."""
+    now = time.time_ns()
+    return driver.publish(image_msg, driver.detections_message(box_table(boxes), now), stamp_ns=now)
 
 
-def _timed_frame(client: _Client, image_msg, boxes: np.ndarray, timeout_s: float) -> tuple[float, float]:
+def _answer_ns(driver: NodeDriver, stamp: int, timeout_s: float) -> int | None:
+    """Arrival time (ns) of the ~/poses answering ``stamp``, or None after ``timeout_s``."""
+    try:
+        return driver.wait_until(lambda: driver.answered(stamp), timeout_s, "an answer")[0]
+    except TimeoutError:
+        return None
+
+
+def _timed_frame(driver: NodeDriver, image_msg, boxes: np.ndarray, timeout_s: float) -> tuple[float, float]:
     """(latency ms, the node's model ms) of one frame: send it, wait for its ~/poses, then for the
     /diagnostics message whose period holds it (no other frame is in flight, so that period holds only it)."""
-    before = _frames_total(client)
-    stamp = client.send(image_msg, boxes)
-    if not client.wait_for(stamp, timeout_s):
+    before = _frames_total(driver)
+    stamp = _send(driver, image_msg, boxes)
+    arrival = _answer_ns(driver, stamp, timeout_s)
+    if arrival is None:
         raise RuntimeError(f"node overhead: no ~/poses within {timeout_s} s for a frame of {len(boxes)} "
                            f"objects (see the node log)")
-    deadline = time.monotonic() + timeout_s
-    while _frames_total(client) <= before and time.monotonic() < deadline:
-        client.executor.spin_once(timeout_sec=0.01)
-    values = client.diagnostics[-1][1] if client.diagnostics else {}
+    try:
+        driver.wait_until(lambda: _frames_total(driver) > before, timeout_s, "the frame's /diagnostics")
+    except TimeoutError:
+        pass  # reported below
+    latest = driver.latest_diagnostics()
+    values = latest.values if latest is not None else {}
     if int(values.get("frames_total", 0)) != before + 1:
         raise RuntimeError(f"node overhead: /diagnostics did not report exactly this frame (frames_total "
                            f"{values.get('frames_total')} after {before}); does another client feed the "
                            f"node?")
-    return (client.arrivals[stamp] - stamp) / 1e6, float(values["inference_ms_mean"])
+    return (arrival - stamp) / 1e6, float(values["inference_ms_mean"])
 
 
-def _block(client: _Client, image_msg, boxes: np.ndarray, frames: int, timeout_s: float) -> dict:
+def _block(driver: NodeDriver, image_msg, boxes: np.ndarray, frames: int, timeout_s: float) -> dict:
     """Overhead figures of ``frames`` timed frames with these boxes (after two untimed warm-up frames)."""
-    pairs = [_timed_frame(client, image_msg, boxes, timeout_s) for _ in range(frames + 2)][2:]
+    pairs = [_timed_frame(driver, image_msg, boxes, timeout_s) for _ in range(frames + 2)][2:]
     latency, model = np.array(pairs).T
     overhead = latency - model
     return {"objects": len(boxes), "frames": frames, "latency_ms": summarize(latency),
@@ -184,53 +138,45 @@ def _block(client: _Client, image_msg, boxes: np.ndarray, frames: int, timeout_s
             "overhead_ms": summarize(overhead), "overhead_share": float(np.median(overhead / model))}
 
 
-def _wait_until_ready(client: _Client, node: subprocess.Popen, image_msg, boxes, timeout_s: float,
-                      log: Path) -> None:
+def _wait_until_ready(driver: NodeDriver, process: LoggedProcess, image_msg, boxes, timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if node.poll() is not None:
+        if not process.running():
             raise RuntimeError(
-                f"node overhead: the node exited with status {node.returncode}; log: "
-                f"{log.read_text(encoding='utf-8')[-2000:]}"
+                f"node overhead: the node exited with status {process.process.returncode}; log: "
+                f"{process.log_text()[-2000:]}"
             )
-        if client.wait_for(client.send(image_msg, boxes), 0.5):
+        if _answer_ns(driver, _send(driver, image_msg, boxes), 0.5) is not None:
             return
-    raise RuntimeError(f"node overhead: no output from the node within {timeout_s} s (log {log})")
+    raise RuntimeError(f"node overhead: no output from the node within {timeout_s} s (log {process.log_path})")
 
 
-def _set_dds_environment(domain_id: int) -> dict:
-    """This process's DDS settings (loopback, the domain, the package's Fast DDS profile), also returned for
-    the child process; rclpy reads them when a context and its participant are created."""
+def _set_dds_environment(domain_id: int) -> None:
+    """This process's DDS settings (loopback, the domain, the package's Fast DDS profile); rclpy reads them
+    when a context and its participant are created."""
     env = dds_environment(domain_id)
     keys = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
             "FASTDDS_DEFAULT_PROFILES_FILE")
     os.environ.update({k: env[k] for k in keys})
-    return env
 
 
 @contextmanager
-def _serving(module_args: list[str], domain_id: int, log: Path, image: np.ndarray, box: np.ndarray,
-             ready_timeout_s: float):
-    """Start ``python -m <module_args>`` and a client and wait for a first answer; yields (client, image
-    message)."""
-    from starmap_ros.ros.image_codec import array_to_image
-
-    env = _set_dds_environment(domain_id)
-    with open(log, "w", encoding="utf-8") as handle:
-        process = subprocess.Popen([sys.executable, "-m", *module_args], cwd=REPO, env=env, stdout=handle,
-                                   stderr=subprocess.STDOUT)
-    client = None
+def _serving(process: LoggedProcess, domain_id: int, image: np.ndarray, box: np.ndarray, ready_timeout_s: float):
+    """Start ``process`` (the node or the echo node) and a driver and wait for a first answer; yields
+    (driver, image message)."""
+    _set_dds_environment(domain_id)
+    process.start()
+    driver = None
     try:
-        client = _Client(domain_id)
-        image_msg = array_to_image(image, "rgb8")
-        image_msg.header.frame_id = "camera_optical_frame"
-        _wait_until_ready(client, process, image_msg, box, ready_timeout_s, log)
-        client.idle(3 * DIAGNOSTICS_PERIOD_S)  # a /diagnostics message closes the start-up frames' period
-        yield client, image_msg
+        driver = NodeDriver(domain_id)
+        image_msg = driver.image_message(image, 0)
+        _wait_until_ready(driver, process, image_msg, box, ready_timeout_s)
+        time.sleep(3 * DIAGNOSTICS_PERIOD_S)  # a /diagnostics message closes the start-up frames' period
+        yield driver, image_msg
     finally:
-        if client is not None:
-            client.close()
-        _stop(process)
+        if driver is not None:
+            driver.close()
+        stop_quietly(process)
 
 
 def measure_node_overhead(model_path, folder: Path, threads: int, frames: dict[int, int], domain_id: int,
@@ -242,10 +188,9 @@ def measure_node_overhead(model_path, folder: Path, threads: int, frames: dict[i
     image, all_boxes = scene(max(frames))
     threshold, peaks = calibrated_threshold(model_path, image, all_boxes, threads)
     params = _params_file(folder, model_path, threads, threshold, precision)
-    args = ["starmap_ros.ros.node", "--ros-args", "--params-file", str(params)]
-    log = folder / f"node_{Path(model_path).stem}.log"
-    with _serving(args, domain_id, log, image, all_boxes[:1], ready_timeout_s) as (client, image_msg):
-        blocks = {int(n): _block(client, image_msg, all_boxes[:n], count, 60.0)
+    node = NodeProcess(params, domain_id, folder / f"node_{Path(model_path).stem}.log", cwd=REPO)
+    with _serving(node, domain_id, image, all_boxes[:1], ready_timeout_s) as (driver, image_msg):
+        blocks = {int(n): _block(driver, image_msg, all_boxes[:n], count, 60.0)
                   for n, count in frames.items()}
     return {"model": str(model_path), "threads": int(threads), "precision": precision or "fp32",
             "peak_threshold": threshold, "peaks_per_crop": peaks, "blocks": blocks}
@@ -256,22 +201,14 @@ def measure_transport_floor(folder: Path, frames: int, domain_id: int, ready_tim
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     image, boxes = scene(1)
-    with _serving(["bench.echo_node"], domain_id, folder / "echo_node.log", image, boxes,
-                  ready_timeout_s) as (client, image_msg):
+    echo = ros_process("bench.echo_node", domain_id, folder / "echo_node.log", cwd=REPO)
+    with _serving(echo, domain_id, image, boxes, ready_timeout_s) as (driver, image_msg):
         latencies = []
         for _ in range(frames + 2):
-            stamp = client.send(image_msg, boxes)
-            if not client.wait_for(stamp, 10.0):
+            stamp = _send(driver, image_msg, boxes)
+            arrival = _answer_ns(driver, stamp, 10.0)
+            if arrival is None:
                 raise RuntimeError("transport floor: the echo node did not answer within 10 s")
-            latencies.append((client.arrivals[stamp] - stamp) / 1e6)
+            latencies.append((arrival - stamp) / 1e6)
     return {"frames": frames, "latency_ms": summarize(latencies[2:])}
 
-
-def _stop(process: subprocess.Popen) -> None:
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()

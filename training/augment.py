@@ -1,9 +1,11 @@
 """Training augmentation: crop scale / shift / in-plane rotation, horizontal flip, colour jitter (numpy only).
 
-Geometry: the augmented crop is still one ``starmap_ros.core.crop.CropTransform`` (one ``warpAffine``), with its
-centre shifted by ``shift * side``, its side multiplied by ``scale`` and its ``rotation`` increased by the
-sampled angle (radians; counter-clockwise as seen in the image). The crop module's contract gives the
-ground-truth rotation after it: ``R_crop = Rz(rotation) @ R`` (view frame, z toward the camera).
+Geometry: the augmented crop is still one crop of the same kind (a ``starmap_ros.core.crop.CropTransform``, one
+``warpAffine``; or a ``starmap_ros.core.perspective.PerspectiveCropTransform``, one ``warpPerspective``), with its
+centre shifted by ``shift * side`` image px, its side multiplied by ``scale`` and its ``rotation`` increased by
+the sampled angle (radians; counter-clockwise as seen in the image). The crop module's contract gives the
+ground-truth rotation after it: ``R_crop = Rz(rotation) @ R`` (view frame, z toward the camera; for a
+perspective crop R is the virtual camera's for the shifted centre, which the dataset computes).
 
 Horizontal flip is applied to the crop after warping (columns reversed), so a crop pixel x maps to
 ``size - 1 - x`` (pixel centres at integers). In the view frame that is ``F = diag(-1, 1, 1)``; writing
@@ -16,11 +18,11 @@ network sees canview coordinates, not names.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from starmap_ros.core.crop import CropTransform
+from starmap_ros.core.crop import CropMap
 from starmap_ros.core.geometry import rot_z
 
 FLIP_X = np.diag([-1.0, 1.0, 1.0])
@@ -82,12 +84,12 @@ def sample_augmentation(config: AugmentConfig, rng: np.random.Generator) -> Augm
     return Augmentation(scale, shift, rotation, flip, gains, brightness, contrast)
 
 
-def augment_transform(transform: CropTransform, aug: Augmentation) -> CropTransform:
-    """The crop after scale, shift and rotation (image px; the flip is applied to the warped crop)."""
+def augment_transform(transform: CropMap, aug: Augmentation) -> CropMap:
+    """The crop (of the same kind) after scale, shift and rotation (image px; the flip is applied to the warped
+    crop)."""
     cx, cy = transform.center
-    return CropTransform(center=(cx + aug.shift[0] * transform.side, cy + aug.shift[1] * transform.side),
-                         side=transform.side * aug.scale, size=transform.size,
-                         rotation=transform.rotation + aug.rotation)
+    return replace(transform, center=(cx + aug.shift[0] * transform.side, cy + aug.shift[1] * transform.side),
+                   side=transform.side * aug.scale, rotation=transform.rotation + aug.rotation)
 
 
 def augment_rotation(rotation: np.ndarray, aug: Augmentation) -> np.ndarray:

@@ -2,10 +2,11 @@
 
 Layout (``FORMAT`` = "starmap_ros.checkpoint/1"):
 
-- ``model``: the ``StackedHourglass`` state dict (never a DDP wrapper's: no ``module.`` prefix);
+- ``model``: the network's state dict (never a DDP wrapper's: no ``module.`` prefix);
 - ``optimizer``: the optimiser state dict, or None;
-- ``model_config``, ``loss_config``, ``train_config``: plain dicts (``train_config`` holds the CLI arguments,
-  including ``data``, the synthetic cache the model was trained on);
+- ``model_config``, ``loss_config``, ``train_config``: plain dicts (``model_config`` is the network's config,
+  read back by ``training.model.config_from_dict``; ``train_config`` holds the CLI arguments, including
+  ``data``, the synthetic cache the model was trained on);
 - ``progress``: dict(step, stage, stage_step, stage_elapsed_s, epoch, elapsed_s) so a resumed run continues
   where it stopped; ``metrics``: the last validation figures, or {}.
 """
@@ -18,8 +19,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from training.hourglass import StackedHourglass
-from training.presets import ModelConfig
+from training.model import build_model, config_from_dict, is_network
 
 FORMAT = "starmap_ros.checkpoint/1"
 REQUIRED_KEYS = ("format", "model", "model_config", "progress")
@@ -39,8 +39,8 @@ def make_checkpoint(
     metrics: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     bare = unwrap(model)
-    if not isinstance(bare, StackedHourglass):
-        raise TypeError(f"make_checkpoint: expected a StackedHourglass, got {type(bare).__name__}")
+    if not is_network(bare):
+        raise TypeError(f"make_checkpoint: expected a network of training.model.NETWORKS, got {type(bare).__name__}")
     return {
         "format": FORMAT,
         "model": {k: v.detach().cpu() for k, v in bare.state_dict().items()},
@@ -75,8 +75,8 @@ def load_checkpoint(path: str, map_location: str | torch.device = "cpu") -> dict
     return checkpoint
 
 
-def model_from_checkpoint(checkpoint: dict[str, Any]) -> StackedHourglass:
-    """A ``StackedHourglass`` built from the checkpoint's config, with its weights, in eval mode."""
-    model = StackedHourglass(ModelConfig.from_dict(checkpoint["model_config"]))
+def model_from_checkpoint(checkpoint: dict[str, Any]) -> nn.Module:
+    """The network built from the checkpoint's ``model_config``, with its weights, in eval mode."""
+    model = build_model(config_from_dict(checkpoint["model_config"]))
     model.load_state_dict(checkpoint["model"])
     return model.eval()

@@ -1,7 +1,10 @@
 """The torch Dataset of StarMap training samples: crop, augment, normalise, and build targets.
 
 Each item is one ``SampleRecord`` (one object): the image is read with OpenCV (BGR -> RGB), cropped around
-the record's box with ``starmap_ros.core.crop`` (square, side ``crop_scale * max(w, h)``, one ``warpAffine``),
+the record's box with ``starmap_ros.core.crop`` (square, side ``crop_scale * max(w, h)``, one ``warpAffine``)
+or, for records labelled in a perspective crop's virtual camera (``SampleRecord.perspective_crop``), with
+``starmap_ros.core.perspective`` (the same crop the runtime cuts with intrinsics; the rotation and depth labels
+are recomputed for the virtual camera of the augmented crop's centre),
 optionally augmented (``training.augment``), normalised exactly as the runtime does
 (``starmap_ros.runtime.model_spec.ModelSpec.normalize``) and paired with its targets (``training.targets``).
 Augmentation is deterministic per (seed, epoch, index): call ``set_epoch`` at the start of every epoch.
@@ -17,7 +20,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from starmap_ros.core.crop import crop_transform_for_box, warp_crop
+from starmap_ros.core.crop import CropMap, crop_transform_for_box, warp_crop
+from starmap_ros.core.perspective import perspective_crop_for_box, virtual_view_rotation
 from starmap_ros.runtime.model_spec import ModelSpec
 from training.records import SampleRecord
 
@@ -31,6 +35,19 @@ def load_rgb(path: Path) -> np.ndarray:
     if image is None:
         raise FileNotFoundError(f"cannot read image {path} (missing or not an image); check the dataset root")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def crop_labels(record: SampleRecord, transform: CropMap) -> tuple[np.ndarray, np.ndarray]:
+    """The rotation (3, 3, canonical -> the crop camera's view frame, before in-plane rotation and flip) and the
+    keypoint depths (K,) in image px that ``transform`` shows: the record's own for affine crops; for a
+    perspective crop the virtual camera's of its centre (D R_v D R_real, and the keypoints' z in that view frame
+    x focal / distance, the generator's rule), equal to the record's labels when the crop is not shifted."""
+    if transform.virtual_rotation is None:
+        return record.rotation(), record.arrays()["depth_px"]
+    rotation = virtual_view_rotation(record.camera_rotation(), transform.virtual_rotation)
+    canonical = record.arrays()["canonical"]
+    depth = (canonical @ rotation.T)[:, 2] * record.viewpoint.focal / record.viewpoint.distance
+    return rotation, depth
 
 
 class StarMapDataset(Dataset):
@@ -49,7 +66,7 @@ class StarMapDataset(Dataset):
         self.augment_config = augment_config
         self.seed = int(seed)
         self.epoch = 0
-        self.spec = ModelSpec(input_size=target_config.input_size, output_size=target_config.output_size)
+        self.spec = ModelSpec.for_model(target_config.input_size, target_config.output_size)
 
     def __len__(self) -> int:
         return len(self.records)
@@ -76,7 +93,11 @@ class StarMapDataset(Dataset):
         cfg = self.target_config
         image = load_rgb(self.image_path(record))
         aug = self.augmentation(index)
-        base = crop_transform_for_box(record.box, cfg.input_size, cfg.crop_scale, image_shape=image.shape)
+        if record.perspective_crop:
+            base = perspective_crop_for_box(record.box, cfg.input_size, record.camera_intrinsics(), cfg.crop_scale,
+                                            image_shape=image.shape)
+        else:
+            base = crop_transform_for_box(record.box, cfg.input_size, cfg.crop_scale, image_shape=image.shape)
         transform = augment_transform(base, aug)
         crop = warp_crop(image, transform)
         if aug.flip:
@@ -84,9 +105,10 @@ class StarMapDataset(Dataset):
         crop = apply_color(crop, aug)
         arrays = record.arrays()
         viewpoint_valid = bool(record.extra.get("viewpoint_annotated", True))
-        target, mask = make_targets(arrays["xy"], arrays["visible"], arrays["canonical"], arrays["depth_px"],
+        rotation, depth_px = crop_labels(record, transform)
+        target, mask = make_targets(arrays["xy"], arrays["visible"], arrays["canonical"], depth_px,
                                     transform, cfg, flip=aug.flip, depth_valid=viewpoint_valid)
-        rotation = augment_rotation(record.rotation(), aug)
+        rotation = augment_rotation(rotation, aug)
         return {
             "image": torch.from_numpy(self.spec.normalize(crop[None])[0]),
             "target": torch.from_numpy(target),

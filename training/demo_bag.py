@@ -31,9 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from starmap_ros.bag import messages
-from starmap_ros.bag.writer import STORAGES, BagWriter
+from starmap_ros.bag.writer import STORAGES, BagWriter, bag_typestore
 from starmap_ros.core.geometry import quaternion_from_matrix, rot_z, view_to_optical
-from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
 
 START_NS = 1_700_000_000_000_000_000
 MIN_BOX_PX = 8.0
@@ -186,7 +185,7 @@ def write_demo_bag(out, storage: str = "mcap", config: DemoConfig | None = None,
     rng = np.random.default_rng(config.seed + 1)
     background = random_background(rng, config.height, config.width)
     renderer = Renderer(texture_pool())
-    typestore = vision_msgs_typestore()
+    typestore = bag_typestore()
     period_ns = int(round(1e9 / config.rate))
     detected = 0
     bar = _bar(config.frames, progress)

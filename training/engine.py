@@ -1,21 +1,23 @@
-"""The training and evaluation loops: one epoch of optimiser steps, and the mean validation loss with a quick
-viewpoint check through the runtime core (the same decode and solver the node runs).
+"""The training loops: one epoch of optimiser steps, the validation pass, and the curriculum that drives them.
+
+``Curriculum.run`` goes through stage 1 (starmap), 2 (+ canview), 3 (+ depth), each as long as its
+``StageBudget`` (optimiser steps or wall-clock seconds); entering a stage zeroes the output rows of the newly
+supervised channels. Along the way it validates every ``val_every`` steps and at each stage's end, saves
+``stage{k}.pt`` at each stage's end and ``last.pt`` every ``checkpoint_minutes`` and at the end, and drops the
+learning rate late in the last stage. A non-finite loss stops the run (``training.step.NonFiniteLossError``).
+``training.train`` builds everything a ``TrainingRun`` holds.
 
 Batches are dicts from ``training.dataset.StarMapDataset``: image (N, 3, S, S) normalised, target and mask
-(N, 5, G, G), rotation (N, 3, 3) canonical -> view frame, index (N,). Everything here works on one process;
-``training.train`` adds DistributedDataParallel around the model and passes a ``should_stop`` callback that
-agrees across ranks.
+(N, 5, G, G), rotation (N, 3, 3) canonical -> view frame, index (N,). Under DistributedDataParallel every rank
+runs the same loop; only rank 0 validates and writes files, and stage changes follow rank 0's clock.
 """
 
 from __future__ import annotations
 
-import contextlib
-import csv
-import math
 import os
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,113 +28,13 @@ from tqdm import tqdm
 from starmap_ros.core.geometry import rotation_error
 from starmap_ros.core.metrics import rotation_metrics
 from starmap_ros.core.viewpoint import estimate_rotation
-from training.losses import TERM_NAMES, LossConfig, starmap_loss
+from training.checkpoint import make_checkpoint, save_checkpoint, unwrap
+from training.distributed import Distributed, broadcast_from_main
+from training.losses import TERM_NAMES, LossConfig, new_channels, starmap_loss, zero_output_channels
+from training.run_log import VAL_LOG_COLUMNS, CsvLog
+from training.step import Precision, Progress, to_device, train_step
 
-
-class NonFiniteLossError(RuntimeError):
-    """Raised when a loss term is NaN or infinite; the message names the step, stage and terms."""
-
-
-@dataclass
-class Progress:
-    """Where a run stands: global optimiser step, curriculum stage and the stage's own step and seconds."""
-
-    step: int = 0
-    stage: int = 1
-    stage_step: int = 0
-    stage_elapsed_s: float = 0.0
-    epoch: int = 0
-    elapsed_s: float = 0.0
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Progress:
-        return cls(**{f.name: type(getattr(cls(), f.name))(d[f.name]) for f in fields(cls) if f.name in d})
-
-
-class Precision:
-    """Mixed precision on CUDA (bfloat16 where supported, else float16 with a gradient scaler); off on CPU."""
-
-    def __init__(self, device: torch.device, enabled: bool = True):
-        self.device = device
-        self.enabled = bool(enabled) and device.type == "cuda"
-        bf16 = self.enabled and torch.cuda.is_bf16_supported()
-        self.dtype = torch.bfloat16 if bf16 else torch.float16
-        self.scaler = torch.amp.GradScaler(device.type, enabled=self.enabled and not bf16)
-
-    def autocast(self) -> contextlib.AbstractContextManager:
-        if not self.enabled:
-            return contextlib.nullcontext()
-        return torch.autocast(device_type=self.device.type, dtype=self.dtype)
-
-    def backward_and_step(self, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
-        optimizer.zero_grad(set_to_none=True)
-        self.scaler.scale(loss).backward()
-        self.scaler.step(optimizer)
-        self.scaler.update()
-
-
-def pick_device(requested: str = "auto") -> torch.device:
-    """``auto`` takes CUDA when available, else the CPU; an explicit CUDA request without CUDA is an error."""
-    if requested == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(requested)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"--device {requested}: CUDA is not available on this machine; use --device cpu")
-    return device
-
-
-class CsvLog:
-    """Appends rows of named values to a CSV file, writing the header when the file is new or empty."""
-
-    def __init__(self, path: str, columns: Iterable[str]):
-        self.path = path
-        self.columns = list(columns)
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        if not os.path.exists(path) or os.path.getsize(path) == 0:
-            with open(path, "w", newline="", encoding="utf-8") as f:
-                csv.writer(f).writerow(self.columns)
-
-    def drop_rows_after(self, step: int) -> None:
-        """Remove rows whose ``step`` exceeds ``step`` (a resumed run rewrites what came after its checkpoint)."""
-        with open(self.path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-        if not rows or "step" not in rows[0]:
-            return
-        column = rows[0].index("step")
-        kept = [rows[0]] + [r for r in rows[1:] if r and int(float(r[column])) <= step]
-        with open(self.path, "w", newline="", encoding="utf-8") as f:
-            csv.writer(f).writerows(kept)
-
-    def write(self, row: dict[str, Any]) -> None:
-        unknown = set(row) - set(self.columns)
-        if unknown:
-            raise ValueError(f"CsvLog {self.path}: unknown columns {sorted(unknown)}")
-        with open(self.path, "a", newline="", encoding="utf-8") as f:
-            csv.writer(f).writerow([_format_cell(row.get(c, "")) for c in self.columns])
-
-
-def _format_cell(value: Any) -> Any:
-    return f"{value:.6g}" if isinstance(value, float) else value
-
-
-TRAIN_LOG_COLUMNS = ("step", "stage", "epoch", "lr", *TERM_NAMES, "images_per_s", "elapsed_s")
-
-
-def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
-    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
-
-
-def check_finite(terms: dict[str, float], progress: Progress) -> None:
-    bad = [name for name, value in terms.items() if not math.isfinite(value)]
-    if bad:
-        values = ", ".join(f"{name}={terms[name]}" for name in bad)
-        raise NonFiniteLossError(
-            f"non-finite loss at step {progress.step} (stage {progress.stage}): {values}; lower --lr, "
-            "check the data for NaNs, or resume from the last checkpoint"
-        )
+NUM_STAGES = 3
 
 
 class _IntervalMeter:
@@ -159,25 +61,6 @@ class _IntervalMeter:
         return {**means, "images_per_s": self.images / seconds}
 
 
-def train_step(
-    model: nn.Module,
-    batch: dict[str, Any],
-    optimizer: torch.optim.Optimizer,
-    stage: int,
-    loss_config: LossConfig,
-    precision: Precision,
-    progress: Progress,
-) -> dict[str, float]:
-    """One optimiser step on one batch; returns the loss terms as floats (raises on a non-finite one)."""
-    with precision.autocast():
-        outputs = model(batch["image"])
-    terms = starmap_loss(outputs, batch["target"], batch["mask"], stage, loss_config)
-    values = dict(zip(TERM_NAMES, torch.stack([terms[n].detach() for n in TERM_NAMES]).tolist()))
-    check_finite(values, progress)
-    precision.backward_and_step(terms["total"], optimizer)
-    return values
-
-
 def train_one_epoch(
     model: nn.Module,
     loader: Iterable[dict[str, Any]],
@@ -198,37 +81,21 @@ def train_one_epoch(
     """
     model.train()
     meter = _IntervalMeter()
-    bar = tqdm(
-        loader,
-        desc=f"stage {progress.stage} epoch {progress.epoch}",
-        disable=not show_progress,
-        leave=False,
-        dynamic_ncols=True,
-    )
+    bar = tqdm(loader, desc=f"stage {progress.stage} epoch {progress.epoch}", disable=not show_progress,
+               leave=False, dynamic_ncols=True)
     last = time.perf_counter()
     for batch in bar:
         batch = to_device(batch, precision.device)
         terms = train_step(model, batch, optimizer, progress.stage, loss_config, precision, progress)
         now = time.perf_counter()
-        progress.step += 1
-        progress.stage_step += 1
-        progress.stage_elapsed_s += now - last
-        progress.elapsed_s += now - last
+        progress.advance(now - last)
         last = now
         meter.add(terms, int(batch["image"].shape[0]))
         if log is not None and progress.step % log_every == 0:
-            lr = optimizer.param_groups[0]["lr"]
-            log.write(
-                {
-                    "step": progress.step,
-                    "stage": progress.stage,
-                    "epoch": progress.epoch,
-                    "lr": lr,
-                    **meter.row(),
-                    "elapsed_s": progress.elapsed_s,
-                }
-            )
-            bar.set_postfix(total=f"{meter.row()['total']:.4g}")
+            row = meter.row()
+            log.write({"step": progress.step, "stage": progress.stage, "epoch": progress.epoch,
+                       "lr": optimizer.param_groups[0]["lr"], **row, "elapsed_s": progress.elapsed_s})
+            bar.set_postfix(total=f"{row['total']:.4g}")
             meter.reset()
         if after_step is not None:
             # Its time (validation, checkpoints) counts in the next step's share: budgets are wall-clock.
@@ -296,3 +163,169 @@ def evaluate_loss(
     if viewpoint_threshold is not None:
         result.update(rotation_metrics(np.asarray(errors, dtype=np.float64)))
     return result
+
+
+class StageBudget:
+    """Each stage's length in steps or in seconds; ``fraction`` tells how much of the current one is used."""
+
+    def __init__(self, steps: tuple[int, ...] | None = None, seconds: tuple[float, ...] | None = None):
+        if (steps is None) == (seconds is None):
+            raise ValueError("StageBudget needs exactly one of steps or seconds")
+        self.steps, self.seconds = steps, seconds
+
+    @property
+    def timed(self) -> bool:
+        return self.seconds is not None
+
+    def fraction(self, progress: Progress) -> float:
+        """How much of the current stage's budget is used, 0..1 (1 for an empty stage)."""
+        i = progress.stage - 1
+        if self.timed:
+            return 1.0 if self.seconds[i] <= 0 else progress.stage_elapsed_s / self.seconds[i]
+        return 1.0 if self.steps[i] <= 0 else progress.stage_step / self.steps[i]
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """The run's cadences and learning-rate schedule (``training.train``'s flags of the same names).
+
+    ``lr_drop_at``: fraction of the last stage after which the rate is ``lr * lr_drop_factor`` (None: never);
+    ``log_every``: steps per train_log row; ``val_every``: steps between validations (0: at stage ends only);
+    ``checkpoint_minutes``: wall-clock minutes between ``last.pt`` saves.
+    """
+
+    lr: float
+    lr_drop_at: float | None = None
+    lr_drop_factor: float = 0.1
+    log_every: int = 20
+    val_every: int = 500
+    checkpoint_minutes: float = 10.0
+    show_progress: bool = True
+
+
+@dataclass
+class TrainingRun:
+    """What the wiring builds and the curriculum drives. ``out``, ``train_log`` and ``val_log`` are None on
+    ranks other than 0; ``train_config`` is what checkpoints carry as their ``train_config``."""
+
+    model: nn.Module  # the bare network, or its DistributedDataParallel wrapper
+    optimizer: torch.optim.Optimizer
+    train_loader: Any
+    val_loader: Any
+    sampler: Any
+    budget: StageBudget
+    loss_config: LossConfig
+    precision: Precision
+    ddp: Distributed
+    train_config: dict[str, Any]
+    out: str | None
+    train_log: CsvLog | None = None
+    val_log: CsvLog | None = None
+    progress: Progress = field(default_factory=Progress)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def set_epoch(loader, sampler, epoch: int) -> None:
+    """Reseed the sampler's shuffle and the dataset's augmentation stream for ``epoch``."""
+    if hasattr(sampler, "set_epoch"):
+        sampler.set_epoch(epoch)
+    if hasattr(loader.dataset, "set_epoch"):
+        loader.dataset.set_epoch(epoch)
+
+
+class Curriculum:
+    """Runs a ``TrainingRun`` through the stages: the epoch loop, stage changes, validation, checkpoints."""
+
+    def __init__(self, run: TrainingRun, settings: LoopSettings):
+        self.parts, self.settings = run, settings
+        self._fraction = 0.0
+        # A resumed checkpoint whose figures belong to its own step was validated there already.
+        self._validated_step = run.progress.step if run.metrics.get("step") == run.progress.step else -1
+        self.last_save = time.monotonic()
+
+    def save(self, name: str) -> None:
+        r = self.parts
+        if not r.ddp.is_main:
+            return
+        checkpoint = make_checkpoint(r.model, r.optimizer, r.progress.to_dict(), r.train_config,
+                                     r.loss_config.to_dict(), r.metrics)
+        save_checkpoint(os.path.join(r.out, name), checkpoint)
+
+    def validate(self) -> None:
+        """Validation loss and viewpoint figures on rank 0; the bare model, so no collective is involved."""
+        r = self.parts
+        if not r.ddp.is_main or self._validated_step == r.progress.step:
+            return
+        self._validated_step = r.progress.step
+        figures = evaluate_loss(unwrap(r.model), r.val_loader, r.progress.stage, r.loss_config, r.precision,
+                                viewpoint_threshold=0.05)
+        losses = {k: figures.pop(k) for k in TERM_NAMES}
+        r.metrics = {**{f"val_{k}": v for k, v in losses.items()}, **figures, "step": r.progress.step}
+        row = {k: v for k, v in r.metrics.items() if k in VAL_LOG_COLUMNS}
+        r.val_log.write({"step": r.progress.step, "stage": r.progress.stage, "elapsed_s": r.progress.elapsed_s,
+                         **row})
+
+    def stage_fraction(self) -> float:
+        """The used share of the current stage's budget; under DDP with a time budget, rank 0's value.
+
+        Clocks differ between ranks, so rank 0's share is broadcast and every rank changes the learning rate,
+        stops and changes stage at the same step. It is called the same number of times on every rank.
+        """
+        r = self.parts
+        fraction = r.budget.fraction(r.progress)
+        if r.budget.timed:
+            fraction = broadcast_from_main(fraction, r.ddp, r.precision.device)
+        return fraction
+
+    def learning_rate(self, progress: Progress) -> float:
+        s = self.settings
+        late = s.lr_drop_at is not None and progress.stage == NUM_STAGES and self._fraction >= s.lr_drop_at
+        return s.lr * s.lr_drop_factor if late else s.lr
+
+    def after_step(self, progress: Progress) -> None:
+        self._fraction = self.stage_fraction()
+        lr = self.learning_rate(progress)
+        for group in self.parts.optimizer.param_groups:
+            group["lr"] = lr
+        if self.settings.val_every > 0 and progress.step % self.settings.val_every == 0:
+            self.validate()
+        if time.monotonic() - self.last_save >= 60.0 * self.settings.checkpoint_minutes:
+            self.save("last.pt")
+            self.last_save = time.monotonic()
+
+    def should_stop(self, progress: Progress) -> bool:
+        return self._fraction >= 1.0
+
+    def finish_stage(self) -> bool:
+        """Validate and save the finished stage, then enter the next one with its new channels zeroed.
+
+        Returns True when the finished stage was the last: the run stays in it, so resuming a finished run
+        does nothing more than validate and save.
+        """
+        progress = self.parts.progress
+        stage = progress.stage
+        self.validate()
+        self.save(f"stage{stage}.pt")
+        if stage == NUM_STAGES:
+            return True
+        zero_output_channels(unwrap(self.parts.model).heads, new_channels(stage, stage + 1))
+        progress.stage, progress.stage_step, progress.stage_elapsed_s = stage + 1, 0, 0.0
+        return False
+
+    def run(self) -> dict[str, Any]:
+        """Train to the end of the last stage, save ``last.pt``; returns the summary (progress, metrics,
+        wall_time_s, world_size)."""
+        r, start = self.parts, time.perf_counter()
+        while True:
+            if self.stage_fraction() >= 1.0:
+                if self.finish_stage():
+                    break
+                continue
+            set_epoch(r.train_loader, r.sampler, r.progress.epoch)
+            train_one_epoch(r.model, r.train_loader, r.optimizer, r.loss_config, r.progress, r.precision,
+                            self.should_stop, self.after_step, r.train_log, self.settings.log_every,
+                            show_progress=r.ddp.is_main and self.settings.show_progress)
+            r.progress.epoch += 1
+        self.save("last.pt")
+        return {"progress": r.progress.to_dict(), "metrics": r.metrics, "wall_time_s": time.perf_counter() - start,
+                "world_size": r.ddp.world_size}

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from starmap_ros.core.tables import markdown_table
 from starmap_ros.core.viewpoint import METHODS
 
 VARIANT_LABELS = {
@@ -43,16 +44,11 @@ def _f(value: Any, digits: int = 3) -> str:
     return f"{value:.{digits}f}"
 
 
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
-    return lines + ["| " + " | ".join(r) + " |" for r in rows]
-
-
 def pck_table_lines(split: dict[str, Any], alpha: float) -> list[str]:
     learned, oracle = split["pck"]["learned"], split["pck"]["oracle"]
     names = [c for c in split["categories"]] + ["mean"]
     rows = [[name, _f(learned.get(name)), _f(oracle.get(name))] for name in names]
-    return _table(["category", f"PCK@{alpha} learned ids", f"PCK@{alpha} oracle ids"], rows)
+    return markdown_table(["category", f"PCK@{alpha} learned ids", f"PCK@{alpha} oracle ids"], rows)
 
 
 def _rotation_cells(m: dict[str, float]) -> list[str]:
@@ -75,7 +71,7 @@ def rotation_table_lines(split: dict[str, Any], variant: str = "predicted") -> l
         for method in METHODS:
             cells += _rotation_cells(split["rotation"][f"{variant}/{method}"][name])
         rows.append(cells)
-    return _table(header, rows)
+    return markdown_table(header, rows)
 
 
 def ablation_table_lines(split: dict[str, Any]) -> list[str]:
@@ -88,7 +84,7 @@ def ablation_table_lines(split: dict[str, Any]) -> list[str]:
         for method in METHODS:
             cells += _rotation_cells(split["rotation"][f"{variant}/{method}"]["overall"])
         rows.append(cells)
-    return _table(header, rows)
+    return markdown_table(header, rows)
 
 
 def channel_table_lines(split: dict[str, Any]) -> list[str]:
@@ -100,7 +96,7 @@ def channel_table_lines(split: dict[str, Any]) -> list[str]:
     rows = [[name, str(m["n"]), _f(m["rmse"]), _f(m["gt_std"]), _f(m["correlation"])] for name, m in channels.items()]
     return ["### Regressed channels at the ground-truth keypoints", "",
             "Canview in object units (largest side 1), depth in crop-side units; an RMSE near the ground-truth "
-            "std (correlation near 0) means that channel is not learned.", "", *_table(header, rows), ""]
+            "std (correlation near 0) means that channel is not learned.", "", *markdown_table(header, rows), ""]
 
 
 def markdown(report: dict[str, Any]) -> str:

@@ -3,9 +3,11 @@
 ``python -m training.export --checkpoint runs/x/last.pt --out runs/x/model.onnx`` writes the last stack's
 output only: input ``image`` float32 (N, 3, S, S) normalised RGB, output ``starmap`` float32 (N, 5, G, G),
 N dynamic. The TorchScript exporter (``dynamo=False``, opset 17) is used; it needs no extra packages. The
-metadata (``starmap_ros.runtime.model_spec.ModelSpec``) carries input and output size, the normalisation, the channel
-layout, the training config JSON (model, loss and CLI settings, progress, last validation figures) and the
-category templates JSON (``templates.json`` of the data cache) for keypoint ids.
+metadata (``starmap_ros.runtime.model_spec.ModelSpec``) carries input and output size, the normalisation, the
+channel layout, the training config JSON (model, loss and CLI settings, progress, last validation figures) and the
+category templates JSON (``templates.json`` of the data cache) for keypoint ids. ``spec_for_checkpoint``
+builds that spec (through ``training.model.spec_for`` and ``ModelSpec.for_model``, the one spec builder), so
+evaluating a checkpoint with torch sees the same spec as its exported model.
 """
 
 from __future__ import annotations
@@ -19,17 +21,18 @@ from typing import Any
 import numpy as np
 import onnx
 import torch
+from torch import nn
 
 from starmap_ros.core.keypoint_ids import load_templates, templates_to_json
 from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
 from training.checkpoint import load_checkpoint, model_from_checkpoint
-from training.hourglass import LastStack, StackedHourglass
+from training.model import LastStack, config_from_dict, spec_for
 
 DEFAULT_OPSET = 17
 
 
-def templates_json_for(checkpoint: dict[str, Any], templates_path: str | None) -> str:
-    """The templates JSON text: from ``templates_path``, else ``templates.json`` of the training cache."""
+def templates_for(checkpoint: dict[str, Any], templates_path: str | None) -> dict[str, Any]:
+    """The templates JSON object: from ``templates_path``, else ``templates.json`` of the training cache."""
     if templates_path is None:
         data = checkpoint.get("train_config", {}).get("data")
         candidate = os.path.join(data, "templates.json") if data else None
@@ -39,20 +42,24 @@ def templates_json_for(checkpoint: dict[str, Any], templates_path: str | None) -
                 "PATH (or --no-templates for a model without keypoint ids)"
             )
         templates_path = candidate
-    return json.dumps(templates_to_json(load_templates(templates_path)), separators=(",", ":"))
+    return templates_to_json(load_templates(templates_path))
 
 
-def spec_for(model: StackedHourglass, config: dict[str, Any], templates_json: str) -> ModelSpec:
-    c = model.config
-    return ModelSpec(
-        input_size=c.input_size,
-        output_size=c.output_size,
-        config_json=json.dumps(config, separators=(",", ":"), default=str),
-        templates_json=templates_json,
-    )
+def export_config(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """What a model's ``config`` metadata carries: the checkpoint's model, loss and training configs, progress
+    and last validation figures."""
+    keys = ("model_config", "loss_config", "train_config", "progress", "metrics")
+    return {k: checkpoint.get(k, {}) for k in keys}
 
 
-def export_onnx(model: StackedHourglass, path: str, spec: ModelSpec, opset: int = DEFAULT_OPSET) -> None:
+def spec_for_checkpoint(checkpoint: dict[str, Any], templates: dict[str, Any] | None = None) -> ModelSpec:
+    """The ``ModelSpec`` of a checkpoint's network: sizes from its ``model_config``, ``export_config`` as the
+    config, ``templates`` (a templates JSON object, None: no categories). Export writes it into the ONNX file;
+    evaluating a checkpoint with torch uses the same spec."""
+    return spec_for(config_from_dict(checkpoint["model_config"]), export_config(checkpoint), templates)
+
+
+def export_onnx(model: nn.Module, path: str, spec: ModelSpec, opset: int = DEFAULT_OPSET) -> None:
     """Write ``model``'s last stack (in eval mode) to ``path``, dynamic batch axis, ``spec`` as metadata.
 
     The model's own train/eval mode is restored afterwards.
@@ -97,7 +104,7 @@ def read_metadata(path: str) -> dict[str, str]:
     return {p.key: p.value for p in onnx.load(path, load_external_data=False).metadata_props}
 
 
-def parity(model: StackedHourglass, path: str, batch_sizes: tuple[int, ...] = (1, 3), seed: int = 0) -> float:
+def parity(model: nn.Module, path: str, batch_sizes: tuple[int, ...] = (1, 3), seed: int = 0) -> float:
     """Max abs difference between torch (last stack, eval) and ONNX Runtime on random inputs."""
     import onnxruntime as ort
 
@@ -115,11 +122,6 @@ def parity(model: StackedHourglass, path: str, batch_sizes: tuple[int, ...] = (1
     return worst
 
 
-def export_config(checkpoint: dict[str, Any]) -> dict[str, Any]:
-    keys = ("model_config", "loss_config", "train_config", "progress", "metrics")
-    return {k: checkpoint.get(k, {}) for k in keys}
-
-
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m training.export", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="checkpoint .pt written by training.train")
@@ -131,8 +133,8 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     checkpoint = load_checkpoint(args.checkpoint)
     model = model_from_checkpoint(checkpoint)
-    templates = '{"categories":{}}' if args.no_templates else templates_json_for(checkpoint, args.templates)
-    export_onnx(model, args.out, spec_for(model, export_config(checkpoint), templates), args.opset)
+    templates = None if args.no_templates else templates_for(checkpoint, args.templates)
+    export_onnx(model, args.out, spec_for_checkpoint(checkpoint, templates), args.opset)
     report = {"out": args.out, "bytes": os.path.getsize(args.out)}
     if not args.skip_parity:
         report["max_abs_diff"] = parity(model, args.out)

@@ -1,18 +1,74 @@
-"""The stacked Hourglass network (Newell et al. 2016) as StarMap uses it: 5 output channels, no activation.
+"""The stacked Hourglass network (Newell et al. 2016) as StarMap uses it, and its config ``HourglassConfig``.
 
 Shapes: input (N, 3, S, S) normalised RGB (``starmap_ros.runtime.model_spec.ModelSpec.normalize``), S =
-``config.input_size``; every stack outputs (N, 5, G, G), G = S / 4, channels in the order of
-``starmap_ros.runtime.model_spec.CHANNELS`` (starmap, canview x, y, z, depth). ``StackedHourglass.forward``
-returns the list of per-stack outputs (intermediate supervision); ``LastStack`` wraps it to return only the
-last one, which is what is exported and what the node runs.
+``config.input_size``; every stack outputs (N, 5, G, G), G = ``config.output_size`` = S / 4, channels in the
+order of ``starmap_ros.runtime.model_spec.CHANNELS`` (starmap, canview x, y, z, depth), no activation.
+``StackedHourglass.forward`` returns the list of per-stack outputs (intermediate supervision);
+``training.model.LastStack`` wraps any network to return only the last one (what is exported and run).
+
+Sizes are in pixels: ``input_size`` is the side of the square RGB crop fed to the network, ``output_size``
+the side of the output grid (always ``input_size / 4``: the stem halves twice). ``depth`` is the number of
+recursive down-sampling levels inside each hourglass; the lowest level works at ``output_size / 2**depth``.
+Named configs live in ``training.presets``; ``training.model`` builds a network from any config.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict, dataclass, fields
+from typing import Any, ClassVar
+
 import torch
 from torch import nn
 
-from training.presets import ModelConfig
+
+@dataclass(frozen=True)
+class HourglassConfig:
+    """Architecture of a stacked Hourglass; see the module docstring for units.
+
+    ``to_dict`` leaves the network name out (``training.model`` reads a dict without one as an Hourglass),
+    so the ``model_config`` of every checkpoint and exported model stays what it has always been.
+    """
+
+    network: ClassVar[str] = "hourglass"
+
+    num_stacks: int = 2
+    features: int = 256
+    modules_per_level: int = 2
+    depth: int = 4
+    input_size: int = 256
+    output_size: int = 64
+    out_channels: int = 5
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"HourglassConfig.{f.name} must be a positive integer, got {value!r}")
+        if self.input_size != 4 * self.output_size:
+            raise ValueError(
+                f"HourglassConfig: input_size ({self.input_size}) must be 4 x output_size ({self.output_size}); "
+                "the stem down-samples by 4"
+            )
+        if self.output_size % (2**self.depth) != 0:
+            raise ValueError(
+                f"HourglassConfig: output_size {self.output_size} is not divisible by 2**depth={2**self.depth}; "
+                "lower depth or pick an output size that halves cleanly"
+            )
+        if self.features % 2 != 0:
+            raise ValueError(f"HourglassConfig.features must be even (bottlenecks halve it), got {self.features}")
+
+    def to_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> HourglassConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(
+                f"HourglassConfig: unknown keys {sorted(unknown)}; expected a subset of {sorted(known)}"
+            )
+        return cls(**{k: int(v) for k, v in d.items()})
 
 
 class Residual(nn.Module):
@@ -76,7 +132,7 @@ class StackedHourglass(nn.Module):
     and the output are remapped by 1x1 convolutions and added back (``remap_features``, ``remap_outputs``).
     """
 
-    def __init__(self, config: ModelConfig):
+    def __init__(self, config: HourglassConfig):
         super().__init__()
         self.config = config
         f, m = config.features, config.modules_per_level
@@ -109,45 +165,3 @@ class StackedHourglass(nn.Module):
             if i < self.config.num_stacks - 1:
                 x = x + self.remap_features[i](features) + self.remap_outputs[i](out)
         return outputs
-
-
-class LastStack(nn.Module):
-    """Wraps a ``StackedHourglass`` to return only the last stack's (N, 5, G, G) output (for export)."""
-
-    def __init__(self, model: StackedHourglass):
-        super().__init__()
-        self.model = model
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.model(x)[-1]
-
-
-def count_parameters(model: nn.Module) -> int:
-    return sum(p.numel() for p in model.parameters())
-
-
-def count_flops(model: StackedHourglass) -> int:
-    """FLOP of one crop's forward pass, counting convolutions only (2 FLOP per multiply-add).
-
-    Batch norm, ReLU, pooling and additions are a fraction of a percent of the total and left out.
-    """
-    total = 0
-
-    def hook(module: nn.Conv2d, _inputs, output: torch.Tensor) -> None:
-        nonlocal total
-        kh, kw = module.kernel_size
-        macs_per_output = (module.in_channels // module.groups) * kh * kw
-        total += 2 * output.numel() * macs_per_output
-
-    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, nn.Conv2d)]
-    was_training = model.training
-    try:
-        model.eval()
-        size = model.config.input_size
-        with torch.no_grad():
-            model(torch.zeros(1, 3, size, size))
-    finally:
-        for h in handles:
-            h.remove()
-        model.train(was_training)
-    return total

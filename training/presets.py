@@ -1,8 +1,8 @@
-"""Named configurations of the stacked Hourglass (``ModelConfig``) and a tool that prints their cost.
+"""Named model configs (preset name -> config) and a tool that prints their cost.
 
-Sizes are in pixels: ``input_size`` is the side of the square RGB crop fed to the network, ``output_size`` the
-side of the 5-channel output grid (always ``input_size / 4``: the stem halves twice). ``depth`` is the number
-of recursive down-sampling levels inside each hourglass; the lowest level works at ``output_size / 2**depth``.
+Each preset is a config of a network family in ``training.model`` (today the stacked Hourglass,
+``training.hourglass.HourglassConfig``, whose docstring gives the units: sizes in pixels, ``input_size`` the
+crop side, ``output_size`` the output grid side = ``input_size / 4``, ``depth`` the down-sampling levels).
 
 Presets (parameters and GFLOP per crop, counted by ``python -m training.presets``, 1 multiply-add = 2 FLOP):
 
@@ -16,57 +16,20 @@ Presets (parameters and GFLOP per crop, counted by ``python -m training.presets`
 from __future__ import annotations
 
 import argparse
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+import time
 
+import torch
 
-@dataclass(frozen=True)
-class ModelConfig:
-    """Architecture of a stacked Hourglass; see the module docstring for units."""
-
-    num_stacks: int = 2
-    features: int = 256
-    modules_per_level: int = 2
-    depth: int = 4
-    input_size: int = 256
-    output_size: int = 64
-    out_channels: int = 5
-
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"ModelConfig.{f.name} must be a positive integer, got {value!r}")
-        if self.input_size != 4 * self.output_size:
-            raise ValueError(
-                f"ModelConfig: input_size ({self.input_size}) must be 4 x output_size ({self.output_size}); "
-                "the stem down-samples by 4"
-            )
-        if self.output_size % (2**self.depth) != 0:
-            raise ValueError(
-                f"ModelConfig: output_size {self.output_size} is not divisible by 2**depth={2**self.depth}; "
-                "lower depth or pick an output size that halves cleanly"
-            )
-        if self.features % 2 != 0:
-            raise ValueError(f"ModelConfig.features must be even (bottlenecks halve it), got {self.features}")
-
-    def to_dict(self) -> dict[str, int]:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> ModelConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"ModelConfig: unknown keys {sorted(unknown)}; expected a subset of {sorted(known)}")
-        return cls(**{k: int(v) for k, v in d.items()})
-
+from training.model import HourglassConfig, ModelConfig, build_model, count_flops, count_parameters
 
 PRESETS: dict[str, ModelConfig] = {
-    "paper": ModelConfig(num_stacks=2, features=256, modules_per_level=2, depth=4, input_size=256, output_size=64),
-    "cpu_medium": ModelConfig(num_stacks=2, features=128, modules_per_level=1, depth=4, input_size=128, output_size=32),
-    "cpu_small": ModelConfig(num_stacks=2, features=64, modules_per_level=1, depth=4, input_size=128, output_size=32),
-    "tiny": ModelConfig(num_stacks=1, features=16, modules_per_level=1, depth=2, input_size=64, output_size=16),
+    "paper": HourglassConfig(num_stacks=2, features=256, modules_per_level=2, depth=4, input_size=256,
+                             output_size=64),
+    "cpu_medium": HourglassConfig(num_stacks=2, features=128, modules_per_level=1, depth=4, input_size=128,
+                                  output_size=32),
+    "cpu_small": HourglassConfig(num_stacks=2, features=64, modules_per_level=1, depth=4, input_size=128,
+                                 output_size=32),
+    "tiny": HourglassConfig(num_stacks=1, features=16, modules_per_level=1, depth=2, input_size=64, output_size=16),
 }
 
 
@@ -80,13 +43,7 @@ def get_preset(name: str) -> ModelConfig:
 
 def benchmark(config: ModelConfig, batch_size: int, steps: int) -> float:
     """Training images per second (forward, backward, RMSprop step) on random crops, after one warm-up step."""
-    import time
-
-    import torch
-
-    from training.hourglass import StackedHourglass
-
-    model = StackedHourglass(config).train()
+    model = build_model(config).train()
     optimizer = torch.optim.RMSprop(model.parameters(), lr=2.5e-4)
     x = torch.randn(batch_size, 3, config.input_size, config.input_size)
     target = torch.zeros(batch_size, config.out_channels, config.output_size, config.output_size)
@@ -116,16 +73,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch-size", type=int, default=16, help="batch size of the timing")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     args = parser.parse_args(argv)
-    # torch is imported here, not at module level, so configs can be read without it.
-    import torch
-
-    from training.hourglass import StackedHourglass, count_flops, count_parameters
-
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     for name in args.preset or sorted(PRESETS):
         config = get_preset(name)
-        model = StackedHourglass(config)
+        model = build_model(config)
         line = f"{name:11s} params {count_parameters(model) / 1e6:7.3f} M   GFLOP/crop {count_flops(model) / 1e9:7.3f}"
         if args.benchmark_steps > 0:
             line += f"   train {benchmark(config, args.batch_size, args.benchmark_steps):6.1f} img/s"

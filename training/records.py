@@ -9,6 +9,20 @@ A ``SampleRecord`` describes one object in one image. Units and frames:
   object's distance (positive toward the camera); dividing by a crop side in pixels gives the depth channel.
 
 Records serialise to one JSON object per line (``to_json`` / ``from_json``), which is the on-disk cache format.
+
+Which camera the viewpoint is in (DESIGN.md "Perspective-correct crops"):
+
+- perspective records (``extra["crop"] == "perspective"``, the synthetic generator's wide-camera option): the
+  viewpoint, ``keypoint_depth_px`` and ``viewpoint.distance`` are those seen by the *virtual* camera turned by
+  ``R_v = extra["virtual_rotation"]`` (3 x 3, real -> virtual optical frame) toward the box centre, which is
+  what the network is asked to predict from the perspective crop
+  (``starmap_ros.core.perspective.perspective_crop_for_box`` on ``box`` with ``camera_intrinsics()``).
+  ``camera_rotation()`` gives the rotation in the real camera's view frame, D R_v^T D R.
+- every other record (the default synthetic output, Pascal3D+, ObjectNet3D): the viewpoint is the one the
+  affine crop is labelled with. For Pascal3D+ / ObjectNet3D that is the dataset's own convention: its camera
+  looks at the object (the viewpoint's camera axis passes through the object centre) and the image is then
+  shifted to the principal point (px, py), so the annotated rotation is already relative to the object's line
+  of sight and the affine crop around the box is used as is; ``intrinsics`` is that shifted pinhole.
 """
 
 from __future__ import annotations
@@ -20,8 +34,11 @@ from typing import Any
 import numpy as np
 
 from starmap_ros.core.geometry import rotation_from_viewpoint
+from starmap_ros.core.intrinsics import PinholeIntrinsics
+from starmap_ros.core.perspective import real_view_rotation
 
 SPLITS = ("train", "val", "test", "novel")
+PERSPECTIVE_CROP = "perspective"  # extra["crop"] of records labelled in the virtual camera
 
 
 @dataclass(frozen=True)
@@ -92,8 +109,30 @@ class SampleRecord:
         }
 
     def rotation(self) -> np.ndarray:
-        """Ground-truth rotation canonical -> view frame, (3, 3)."""
+        """Ground-truth rotation canonical -> view frame, (3, 3) (the virtual camera's for perspective records)."""
         return self.viewpoint.rotation()
+
+    @property
+    def perspective_crop(self) -> bool:
+        """True when the record is labelled in the virtual camera of a perspective crop (module docstring)."""
+        return self.extra.get("crop") == PERSPECTIVE_CROP
+
+    def virtual_rotation(self) -> np.ndarray | None:
+        """R_v (3, 3, real -> virtual optical frame) of a perspective record, None otherwise."""
+        if not self.perspective_crop:
+            return None
+        return np.asarray(self.extra["virtual_rotation"], dtype=np.float64).reshape(3, 3)
+
+    def camera_rotation(self) -> np.ndarray:
+        """Rotation canonical -> the real camera's view frame, (3, 3): D R_v^T D R for perspective records."""
+        virtual = self.virtual_rotation()
+        return self.rotation() if virtual is None else real_view_rotation(self.rotation(), virtual)
+
+    def camera_intrinsics(self) -> PinholeIntrinsics:
+        """The record's camera (``intrinsics`` K, ``extra["distortion"]`` / ``["distortion_model"]`` if any,
+        ``image_size``); raises an ``IntrinsicsError`` for records without a calibrated camera (K = 0)."""
+        return PinholeIntrinsics.from_matrix(self.intrinsics, self.extra.get("distortion", ()),
+                                             self.extra.get("distortion_model", "none"), self.image_size)
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), separators=(",", ":"))

@@ -252,7 +252,7 @@ def evaluate(predictions: dict, ground_truth: dict, alpha: float = PCK_ALPHA) ->
     return {
         "categories": blocks,
         "all": everything,
-        "mean": _category_mean(blocks),
+        "mean": metrics.category_mean(blocks, MEAN_KEYS),
         "unmatched": {"ground_truth_without_prediction": int(unmatched),
                       "predictions_without_ground_truth": extra,
                       "ground_truth_objects": len(ground_truth), "predictions": len(predictions)},
@@ -277,13 +277,7 @@ def _block(errors: list[float], pck_learned, pck_oracle, keypoint_counts: list[i
     return block
 
 
-def _category_mean(blocks: dict) -> dict:
-    keys = ("med_err_deg", "acc_pi6", "acc_pi18", "pck_learned", "pck_oracle")
-    mean = {}
-    for key in keys:
-        values = [b[key] for b in blocks.values() if np.isfinite(b[key])]
-        mean[key] = float(np.mean(values)) if values else float("nan")
-    return mean
+MEAN_KEYS = ("med_err_deg", "acc_pi6", "acc_pi18", "pck_learned", "pck_oracle")
 
 
 METRICS = {

@@ -1,18 +1,23 @@
-"""Frames of a bag as the node would see them: input topics, image/detection pairing, per-frame accounting.
+"""Frames of a bag as the node would see them: input topics, the node's input gate, per-frame accounting.
 
-Messages are taken in bag (log-time) order and paired with the node's own ``StampSynchronizer`` and
-parameters (``sync_slop``, ``sync_queue_size``), so a bag replayed offline pairs exactly as it would live
-when messages arrive in recorded order. Every image message ends up in ``FrameAccounting``: yielded as a
-``Frame`` (the caller then counts it processed, or skipped for ``no_detections`` / ``decode_error:*``) or
-skipped here, with the reason counted:
+Messages are taken in bag (log-time) order through the node's own ``InputGate`` (stamp checks, pairing with
+``sync_slop`` / ``sync_queue_size``, jump reset; ``runtime.input_gate``), so a bag replayed offline is gated
+and paired exactly as it would be live when messages arrive in recorded order. The gate's clock is each
+message's bag receive time. Every image message ends up in ``FrameAccounting``: yielded as a ``Frame`` (the
+caller then counts it processed, or skipped for ``no_detections`` / ``decode_error:*``) or skipped here,
+with the reason counted:
 - ``bad_image:<what>``: not deserialisable, or an encoding / geometry the node rejects;
 - ``bad_detections:<what>``: its paired detections could not be read as boxes;
-- ``out_of_order_stamp``: its header stamp is at or before an already paired one (the synchroniser's
-  "image_stale"); bags with stamps that run backwards show up here;
-- ``unpaired``: no detection set matched it (dropped by the synchroniser, or still waiting at the end).
-Images may be sensor_msgs/Image or sensor_msgs/CompressedImage (jpeg/png); detections vision_msgs
-Detection2DArray or a box-table PointCloud2; ``detections_type: none`` (or ``--detections-topic none``)
-treats each whole image as one object.
+- the gate's image drops, named as the node's /diagnostics names them (``input_gate.IMAGE_DROP_REASONS``):
+  ``image_zero_stamp``, ``image_future_stamp`` (more than MAX_FUTURE_STAMP_S ahead of its receive time),
+  ``sync_image_stale`` (at or before an already paired stamp: stamps that run backwards),
+  ``sync_image_reset`` (queued when the stamps jumped back and the pairing restarted),
+  ``sync_image_overflow`` and ``sync_image_unmatched`` (no detection set matched it in time);
+- ``sync_image_pending``: still waiting for detections when the bag ended.
+``accounting.gate`` holds all the gate's counts (detection sets too, and ``stamp_jumps``); the first jump's
+warning is in ``examples["stamp_jump"]``. Images may be sensor_msgs/Image or sensor_msgs/CompressedImage
+(jpeg/png); detections vision_msgs Detection2DArray or a box-table PointCloud2; ``detections_type: none`` (or
+``--detections-topic none``) treats each whole image as one object.
 """
 
 from __future__ import annotations
@@ -33,10 +38,12 @@ from starmap_ros.core.boxes import Boxes
 from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
 from starmap_ros.ros.image_codec import ImageConversionError, compressed_image_to_array, image_to_array
 from starmap_ros.ros.result_messages import PinholeCamera
-from starmap_ros.runtime.input_gate import StampSynchronizer, stamp_to_ns
+from starmap_ros.runtime.input_gate import IMAGE_DROP_REASONS, InputGate, jump_message, stamp_to_ns
 
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 COMPRESSED_IMAGE_TYPE = "sensor_msgs/msg/CompressedImage"
+GATE_CLOCK = "the bag's receive time"
+PENDING_AT_END = "sync_image_pending"
 
 
 @dataclass(frozen=True)
@@ -89,8 +96,8 @@ class Frame:
 @dataclass
 class FrameAccounting:
     """Where every image message went. ``skipped`` counts by reason; ``examples`` keeps the first message
-    of each reason; ``sync`` the synchroniser's counters; ``read_error`` a storage error that ended
-    reading."""
+    of each reason; ``gate`` the input gate's counts (``InputGate.counts``); ``read_error`` a storage error
+    that ended reading."""
 
     images: int = 0
     processed: int = 0
@@ -99,7 +106,7 @@ class FrameAccounting:
     detection_messages: int = 0
     bad_detection_messages: int = 0
     camera_info_messages: int = 0
-    sync: dict = field(default_factory=dict)
+    gate: dict = field(default_factory=dict)
     read_error: str | None = None
 
     def skip(self, reason: str, detail: str | None = None) -> None:
@@ -117,7 +124,7 @@ class FrameAccounting:
                 "skipped": dict(sorted(self.skipped.items())), "accounted": self.accounted,
                 "examples": self.examples, "detection_messages": self.detection_messages,
                 "bad_detection_messages": self.bad_detection_messages,
-                "camera_info_messages": self.camera_info_messages, "sync": self.sync,
+                "camera_info_messages": self.camera_info_messages, "gate": self.gate,
                 "read_error": self.read_error}
 
 
@@ -139,35 +146,39 @@ def _bad_image_reason(error: Exception, message) -> str:
 
 
 class _Pairing:
-    """The node's pairing logic over bag messages, turning pairs into Frames (or counted skips)."""
+    """The node's input gate over bag messages, turning its pairs into Frames (or counted skips)."""
 
     def __init__(self, inputs: Inputs, settings, accounting: FrameAccounting):
         self.inputs = inputs
         self.accounting = accounting
-        self.sync = None if inputs.detections_kind == "none" else \
-            StampSynchronizer(settings.sync_slop, settings.sync_queue_size)
+        self.gate = InputGate(None, clock_name=GATE_CLOCK) if inputs.detections_kind == "none" else \
+            InputGate.by_stamp(settings.sync_slop, settings.sync_queue_size, clock_name=GATE_CLOCK)
         self.boxes_from = boxes_from_detection2d_array if inputs.detections_kind == "vision_msgs" \
             else boxes_from_box_table
         self.camera: PinholeCamera | None = None
 
+    def _ready(self, admission, what: str) -> list:
+        """Note examples of what the gate dropped or restarted (it counts them), return its pairs."""
+        if admission.dropped is not None:
+            detail = admission.advice or "its stamp is at or before an already paired stamp"
+            self.accounting.examples.setdefault(admission.dropped, f"{what}: {detail}")
+        if admission.jump_s is not None:
+            self.accounting.examples.setdefault("stamp_jump", f"at {what}: {jump_message(admission.jump_s)}")
+        return [(i, m, d) for (i, m), d, _ in admission.pairs]
+
     def on_image(self, index: int, message) -> list:
-        if self.sync is None:
-            return [(index, message, None)]
-        stale = self.sync.counters()["image_stale"]
         stamp = stamp_to_ns(message.msg.header.stamp)
-        pairs = self.sync.add_image(stamp, (index, message))
-        if self.sync.counters()["image_stale"] > stale:
-            self.accounting.skip("out_of_order_stamp",
-                                 f"image {index} stamp {stamp} is at or before an already paired stamp")
-        return [(i, m, d) for (i, m), d, _ in pairs]
+        return self._ready(self.gate.add_image(stamp, message.log_time_ns, (index, message)),
+                           f"image {index} (stamp {stamp} ns)")
 
     def on_detections(self, message) -> list:
         self.accounting.detection_messages += 1
         if message.msg is None:
             self.accounting.bad_detection_messages += 1
             return []
-        pairs = self.sync.add_detections(stamp_to_ns(message.msg.header.stamp), message)
-        return [(i, m, d) for (i, m), d, _ in pairs]
+        stamp = stamp_to_ns(message.msg.header.stamp)
+        return self._ready(self.gate.add_detections(stamp, message.log_time_ns, message),
+                           f"detections stamped {stamp} ns")
 
     def on_camera_info(self, message) -> None:
         self.accounting.camera_info_messages += 1
@@ -194,16 +205,22 @@ class _Pairing:
         return Frame(index, stamp_to_ns(message.msg.header.stamp), message.log_time_ns, message.msg.header,
                      image, boxes, camera)
 
-    def finish(self, fed: int) -> None:
-        if self.sync is None:
-            return
-        counters = self.sync.counters()
-        self.accounting.sync = counters
-        unpaired = fed - counters["matched"] - counters["image_stale"]
-        if unpaired > 0:
-            self.accounting.skipped["unpaired"] += unpaired
+    def finish(self) -> None:
+        """Count the gate's image drops, and the images still waiting for detections at the end."""
+        counts = self.gate.counts()
+        self.accounting.gate = counts
+        for reason in IMAGE_DROP_REASONS:
+            if counts[reason]:
+                self.accounting.skipped[reason] = counts[reason]
+        pending = self.gate.pending()[0]
+        if pending:
+            self.accounting.skipped[PENDING_AT_END] = pending
             self.accounting.examples.setdefault(
-                "unpaired", f"{unpaired} image(s) without detections within sync_slop (see sync counters)")
+                PENDING_AT_END, f"{pending} image(s) still waiting for detections within sync_slop at the end")
+        for reason in ("sync_image_overflow", "sync_image_unmatched", "sync_image_reset"):
+            if counts[reason]:
+                self.accounting.examples.setdefault(
+                    reason, f"{counts[reason]} image(s) got no detection set (see the gate counts)")
 
 
 def _progress(total: int, enabled: bool, description: str):
@@ -225,7 +242,6 @@ def iter_frames(reader: BagReader, inputs: Inputs, settings, accounting: FrameAc
     """
     pairing = _Pairing(inputs, settings, accounting)
     bar = _progress(reader.topics[inputs.image_topic].count, progress, "frames")
-    fed = 0
     try:
         messages = reader.messages(inputs.topics())
         while True:
@@ -251,7 +267,6 @@ def iter_frames(reader: BagReader, inputs: Inputs, settings, accounting: FrameAc
                 if message.msg is None:
                     accounting.skip("bad_image:undeserialisable", f"image {index}: {message.error}")
                     continue
-                fed += 1
                 ready = pairing.on_image(index, message)
             for index, image_message, detections in ready:
                 frame = pairing.frame(index, image_message, detections)
@@ -260,4 +275,4 @@ def iter_frames(reader: BagReader, inputs: Inputs, settings, accounting: FrameAc
     finally:
         if bar is not None:
             bar.close()
-    pairing.finish(fed)
+    pairing.finish()

@@ -35,13 +35,15 @@ def compressed_image(typestore, rgb: np.ndarray, hdr, fmt: str = "png"):
     return compress_image(rgb, hdr, typestore.types["sensor_msgs/msg/CompressedImage"], fmt)
 
 
-def detection_array(typestore, hdr, boxes, class_ids, scores=None):
-    """vision_msgs/Detection2DArray (4.x layout) with one detection per box, one hypothesis each."""
+def detection_array(typestore, hdr, boxes, class_ids, scores=None, ids=None):
+    """vision_msgs/Detection2DArray (4.x layout) with one detection per box, one hypothesis each; ``ids``
+    the detections' id strings (default "" each)."""
     types = typestore.types
     scores = np.ones(len(boxes)) if scores is None else scores
+    ids = [""] * len(boxes) if ids is None else [str(i) for i in ids]
     detections = []
     corners = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    for (x0, y0, x1, y1), class_id, score in zip(corners, class_ids, scores):
+    for (x0, y0, x1, y1), class_id, score, detection_id in zip(corners, class_ids, scores, ids):
         middle = types["vision_msgs/msg/Point2D"](x=float(x0 + x1) / 2.0, y=float(y0 + y1) / 2.0)
         center = types["vision_msgs/msg/Pose2D"](position=middle, theta=0.0)
         bbox = types["vision_msgs/msg/BoundingBox2D"](center=center, size_x=float(x1 - x0),
@@ -50,8 +52,17 @@ def detection_array(typestore, hdr, boxes, class_ids, scores=None):
             hypothesis=types["vision_msgs/msg/ObjectHypothesis"](class_id=str(class_id), score=float(score)),
             pose=_pose_with_covariance(types))
         detections.append(types["vision_msgs/msg/Detection2D"](header=hdr, results=[hypothesis], bbox=bbox,
-                                                               id=""))
+                                                               id=detection_id))
     return types["vision_msgs/msg/Detection2DArray"](header=hdr, detections=detections)
+
+
+def detection3d_array(typestore, frame, boxes, hdr, camera, sizes=None, confidence=None, covariance=None):
+    """vision_msgs/Detection3DArray of a pipeline FrameResult, as the node's ``~/detections``
+    (``detection3d_messages.detection3d_array_message``; vision_msgs must be registered in ``typestore``)."""
+    from starmap_ros.ros.detection3d_messages import detection3d_array_message
+
+    return detection3d_array_message(frame, boxes, hdr, camera, sizes, confidence, covariance,
+                                     types=typestore.types)
 
 
 def _pose_with_covariance(types):
@@ -82,7 +93,7 @@ def cloud(typestore, table: np.ndarray, hdr):
 def keypoint_cloud(typestore, hdr, objects):
     """Ground-truth keypoints as a KEYPOINT_DTYPE PointCloud2. ``objects``: per detection (in order) a tuple
     (xy (K, 2) image px, visible (K,) bool, canonical (K, 3)); keypoint_id = template index, score 1 for a
-    visible keypoint and 0 for a hidden one, depth 0."""
+    visible keypoint and 0 for a hidden one, depth 0 and x, y, z 0 (ground truth has no camera-frame points)."""
     rows = []
     for index, (xy, visible, canonical) in enumerate(objects):
         table = np.zeros(len(xy), dtype=KEYPOINT_DTYPE)

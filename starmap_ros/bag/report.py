@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from starmap_ros.core.tables import markdown_table
+
 
 class ReportError(RuntimeError):
     """A report that cannot be written (e.g. matplotlib missing)."""
@@ -57,21 +59,21 @@ def _deg(value) -> str:
     return "-" if value is None or not np.isfinite(value) else f"{value:.1f}"
 
 
+METRICS_HEADER = ("category", "objects", "failed", "MedErr (deg)", "Acc@pi/6 (%)", "Acc@pi/18 (%)",
+                  "MedErr w/o failures (deg)", "PCK@0.1 learned (%)", "PCK@0.1 oracle (%)", "keypoints/object")
+
+
 def metrics_table(result: dict) -> str:
     """The per-category Markdown table of an ``evaluate`` result (plus the pooled and mean rows)."""
-    header = ("| category | objects | failed | MedErr (deg) | Acc@pi/6 (%) | Acc@pi/18 (%) | MedErr w/o "
-              "failures (deg) | PCK@0.1 learned (%) | PCK@0.1 oracle (%) | keypoints/object |")
-    lines = [header, "|" + "---|" * 10]
-    rows = list(result["categories"].items()) + [("**all**", result["all"])]
-    for name, b in rows:
-        lines.append(f"| {name or '(no class)'} | {b['n']} | {b['n_failed']} | {_deg(b['med_err_deg'])} | "
-                     f"{_pct(b['acc_pi6'])} | {_pct(b['acc_pi18'])} | {_deg(b['med_err_deg_paper'])} | "
-                     f"{_pct(b['pck_learned'])} | {_pct(b['pck_oracle'])} | "
-                     f"{_deg(b['keypoints_per_object'])} |")
+    rows = []
+    for name, b in list(result["categories"].items()) + [("**all**", result["all"])]:
+        rows.append([name or "(no class)", b["n"], b["n_failed"], _deg(b["med_err_deg"]), _pct(b["acc_pi6"]),
+                     _pct(b["acc_pi18"]), _deg(b["med_err_deg_paper"]), _pct(b["pck_learned"]),
+                     _pct(b["pck_oracle"]), _deg(b["keypoints_per_object"])])
     m = result["mean"]
-    lines.append(f"| **mean of categories** | | | {_deg(m['med_err_deg'])} | {_pct(m['acc_pi6'])} | "
-                 f"{_pct(m['acc_pi18'])} | | {_pct(m['pck_learned'])} | {_pct(m['pck_oracle'])} | |")
-    return "\n".join(lines)
+    rows.append(["**mean of categories**", "", "", _deg(m["med_err_deg"]), _pct(m["acc_pi6"]), _pct(m["acc_pi18"]),
+                 "", _pct(m["pck_learned"]), _pct(m["pck_oracle"]), ""])
+    return "\n".join(markdown_table(METRICS_HEADER, rows))
 
 
 def eval_markdown(result: dict, title: str, context: list[str] | None = None) -> str:
@@ -195,13 +197,12 @@ def tune_markdown(sweep: dict) -> str:
              f"({metric} = {sweep['best']['metrics'][metric]:.4g})",
              f"- network pass: {sweep['timing']['network_s']:.2f} s for {sweep['timing']['crops']} crops; "
              f"{len(sweep['rows'])} decodes: {sweep['timing']['sweep_s']:.2f} s "
-             f"({1e3 * sweep['timing']['decode_s_per_value']:.1f} ms per value)", "",
-             "| " + " | ".join(params) + " | " + metric + " | Acc@pi/6 | failure rate | keypoints/object |",
-             "|" + "---|" * (len(params) + 4)]
+             f"({1e3 * sweep['timing']['decode_s_per_value']:.1f} ms per value)", ""]
+    rows = []
     for row in sweep["rows"]:
         m = row["metrics"]
         mark = " **(best)**" if row["values"] == sweep["best"]["values"] else ""
-        lines.append("| " + " | ".join(f"{row['values'][p]:g}" for p in params)
-                     + f" | {m[metric]:.4g}{mark} | {_pct(m['acc_pi6'])} | {_pct(m['failure_rate'])} | "
-                       f"{_deg(m['keypoints_per_object'])} |")
+        rows.append([*(f"{row['values'][p]:g}" for p in params), f"{m[metric]:.4g}{mark}", _pct(m["acc_pi6"]),
+                     _pct(m["failure_rate"]), _deg(m["keypoints_per_object"])])
+    lines += markdown_table([*params, metric, "Acc@pi/6", "failure rate", "keypoints/object"], rows)
     return "\n".join(lines) + "\n"

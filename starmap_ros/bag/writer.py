@@ -22,6 +22,15 @@ class BagWriteError(ValueError):
     """An output that cannot be written as asked; the text names the path and the fix."""
 
 
+def bag_typestore():
+    """A fresh ROS 2 Jazzy rosbags typestore with the vision_msgs types registered: the one to write new bags
+    with (``BagWriter(path, bag_typestore())``), so that Detection2DArray topics serialise. Callers outside the
+    ROS layer (``training.demo_bag``) take it from here rather than from ``starmap_ros.ros``."""
+    from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
+
+    return vision_msgs_typestore()
+
+
 def partial_path(path: Path) -> Path:
     """Where ``path`` is built before the final rename."""
     return path.with_name(path.name + ".partial")

@@ -1,7 +1,8 @@
 """Detection boxes and the one set of rules that decides which boxes can be cropped.
 
 A ``Boxes`` holds corners (x_min, y_min, x_max, y_max) in image pixels (0-based, x = column, pixel centres at
-integers, so an H x W image spans [-0.5, W - 0.5] x [-0.5, H - 0.5]), scores and string class ids. Message
+integers, so an H x W image spans [-0.5, W - 0.5] x [-0.5, H - 0.5]), scores, string class ids and string
+detection ids (the detector's ``Detection2D.id``; "" = none). Message
 parsing (vision_msgs, the box-table PointCloud2) lives in ``starmap_ros.ros.detection_messages``; everything
 here is plain numpy.
 """
@@ -13,7 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-DROP_REASONS = ("non_finite", "non_positive_size", "outside_image", "too_small", "over_max_detections")
+#: In the order they are applied: a box is dropped for the first that applies. The first four look at the box
+#: alone; "duplicate_id" and "over_max_detections" look at the frame's other boxes that passed them.
+DROP_REASONS = ("non_finite", "non_positive_size", "outside_image", "too_small", "duplicate_id",
+                "over_max_detections")
 _SINGLE_BOX_HINT = {
     "non_finite": "has NaN or infinite values",
     "non_positive_size": "has zero or negative size (need x_max > x_min and y_max > y_min)",
@@ -74,7 +78,8 @@ def validate_box(box, image_shape=None) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Boxes:
-    """N detection boxes. xyxy (N, 4) float64 image px; scores (N,) float64; class_ids tuple of N str.
+    """N detection boxes. xyxy (N, 4) float64 image px; scores (N,) float64; class_ids tuple of N str; ids
+    tuple of N str, the detections' own ids (default: "" for every box, i.e. no id).
 
     The arrays are stored read-only copies, so a ``Boxes`` cannot change after it is built.
     """
@@ -82,20 +87,23 @@ class Boxes:
     xyxy: np.ndarray
     scores: np.ndarray
     class_ids: tuple
+    ids: tuple = ()
 
     def __post_init__(self):
         xyxy = np.array(self.xyxy, dtype=np.float64)
         xyxy = xyxy.reshape(-1, 4) if xyxy.size else np.zeros((0, 4))
         scores = np.array(self.scores, dtype=np.float64).reshape(-1)
         class_ids = tuple(str(c) for c in self.class_ids)
-        if not (xyxy.shape[0] == scores.shape[0] == len(class_ids)):
-            raise ValueError(f"Boxes needs as many scores ({scores.shape[0]}) and class_ids "
-                             f"({len(class_ids)}) as boxes ({xyxy.shape[0]})")
+        ids = tuple(str(i) for i in self.ids) if len(self.ids) else ("",) * xyxy.shape[0]
+        if not (xyxy.shape[0] == scores.shape[0] == len(class_ids) == len(ids)):
+            raise ValueError(f"Boxes needs as many scores ({scores.shape[0]}), class_ids ({len(class_ids)}) "
+                             f"and ids ({len(ids)}, or none) as boxes ({xyxy.shape[0]})")
         xyxy.flags.writeable = False
         scores.flags.writeable = False
         object.__setattr__(self, "xyxy", xyxy)
         object.__setattr__(self, "scores", scores)
         object.__setattr__(self, "class_ids", class_ids)
+        object.__setattr__(self, "ids", ids)
 
     def __len__(self) -> int:
         return int(self.xyxy.shape[0])
@@ -112,7 +120,8 @@ class Boxes:
     def subset(self, indices) -> Boxes:
         """The boxes at ``indices`` (in that order)."""
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
-        return Boxes(self.xyxy[idx], self.scores[idx], tuple(self.class_ids[i] for i in idx))
+        return Boxes(self.xyxy[idx], self.scores[idx], tuple(self.class_ids[i] for i in idx),
+                     tuple(self.ids[i] for i in idx))
 
 
 def _check_limits(image_shape, min_size, max_detections) -> None:
@@ -130,6 +139,14 @@ def box_drop_reasons(boxes: Boxes, image_shape, min_size: float = 0.0, max_detec
     _check_limits(image_shape, float(min_size), max_detections)
     reasons = [box_problem(box, score, image_shape, float(min_size))
                for box, score in zip(boxes.xyxy, boxes.scores)]
+    seen_ids = set()
+    for i, reason in enumerate(reasons):
+        # the first box that passes the per-box rules owns its id; later ones repeat it
+        detection_id = boxes.ids[i]
+        if reason is None and detection_id:
+            if detection_id in seen_ids:
+                reasons[i] = "duplicate_id"
+            seen_ids.add(detection_id)
     valid = [i for i, reason in enumerate(reasons) if reason is None]
     if max_detections is not None and len(valid) > int(max_detections):
         # stable sort by descending score: equal scores keep input order
@@ -143,9 +160,10 @@ def validate_boxes(boxes: Boxes, image_shape, min_size: float = 0.0, max_detecti
                    ) -> tuple[Boxes, np.ndarray, dict[str, int]]:
     """Keep the boxes the pipeline can crop; returns (kept Boxes, kept indices into ``boxes``, dropped).
 
-    A box is dropped for the first rule of ``box_problem`` it breaks, or as "over_max_detections" (beyond
-    the ``max_detections`` highest-scoring valid boxes; ties keep the earlier box). Kept boxes stay in input
-    order. ``dropped`` maps every reason of DROP_REASONS to its count.
+    A box is dropped for the first rule of ``box_problem`` it breaks, as "duplicate_id" (a non-empty id
+    already held by an earlier box that passed those rules: the first usable box with an id keeps it), or as
+    "over_max_detections" (beyond the ``max_detections`` highest-scoring boxes left; ties keep the earlier
+    box). Kept boxes stay in input order. ``dropped`` maps every reason of DROP_REASONS to its count.
     """
     reasons = box_drop_reasons(boxes, image_shape, min_size, max_detections)
     dropped = {reason: 0 for reason in DROP_REASONS}

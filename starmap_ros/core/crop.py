@@ -7,11 +7,15 @@ training augmentation, 0 at run time): the crop's content then appears turned co
 which in the view frame (x right, y up, z toward the camera) is ``R_crop = rot_z(rotation) @ R`` and adds
 ``rotation`` to the in-plane angle theta. The network's output grid has ``grid_size`` cells per side, and
 ``g = (p + 0.5) * grid_size / size - 0.5`` maps a crop pixel p to grid coordinates, so pixel centres align.
+
+``CropMap`` is what the pipeline and training need from a crop; ``CropTransform`` (this affine crop) and
+``perspective.PerspectiveCropTransform`` (the perspective-correct crop through a virtual camera) both provide it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar, Protocol
 
 import cv2
 import numpy as np
@@ -19,6 +23,28 @@ import numpy as np
 from starmap_ros.core.boxes import clip_to_image, validate_box
 
 DEFAULT_CROP_SCALE = 1.5
+
+
+class CropMap(Protocol):
+    """A crop of an image: center (x, y) image px, side (px of the camera it is cut in), size (crop px),
+    in-plane rotation (radians), the point maps, the grid map and the warp; ``virtual_rotation`` is the
+    virtual camera's R_v (3, 3, real -> virtual optical frame) or None for a crop along the real camera."""
+
+    center: tuple[float, float]
+    side: float
+    size: int
+    rotation: float
+
+    @property
+    def virtual_rotation(self) -> np.ndarray | None: ...
+
+    def image_to_crop(self, points) -> np.ndarray: ...
+
+    def crop_to_image(self, points) -> np.ndarray: ...
+
+    def grid_to_image(self, points, grid_size: int) -> np.ndarray: ...
+
+    def warp(self, image: np.ndarray, border_value=0, out: np.ndarray | None = None) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -29,6 +55,7 @@ class CropTransform:
     side: float
     size: int
     rotation: float = 0.0
+    virtual_rotation: ClassVar[None] = None  # an affine crop looks along the real camera (CropMap)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.side) and self.side > 0):
@@ -69,6 +96,10 @@ class CropTransform:
     def grid_to_image(self, points, grid_size: int) -> np.ndarray:
         """Map (N, 2) output-grid coordinates (x = column, y = row) to image pixels."""
         return self.crop_to_image(grid_to_crop(points, self.size, grid_size))
+
+    def warp(self, image: np.ndarray, border_value=0, out: np.ndarray | None = None) -> np.ndarray:
+        """The crop of ``image`` (``warp_crop``)."""
+        return warp_crop(image, self, border_value, out)
 
 
 def _apply_affine(matrix: np.ndarray, points) -> np.ndarray:
@@ -112,7 +143,10 @@ def warp_crop(image: np.ndarray, transform: CropTransform, border_value=0, out: 
     """Resample the crop with one ``cv2.warpAffine`` (bilinear); outside the image is ``border_value``.
 
     image: (H, W, C) or (H, W) uint8. Returns (size, size, C). ``out`` may be a preallocated destination.
+    Another CropMap (a perspective crop) is warped by its own ``warp``.
     """
+    if not isinstance(transform, CropTransform):
+        return transform.warp(image, border_value, out)
     size = int(transform.size)
     dst = out if out is not None else None
     result = cv2.warpAffine(image, transform.matrix(), (size, size), dst=dst, flags=cv2.INTER_LINEAR,

@@ -10,6 +10,8 @@ PCK@alpha: a ground-truth keypoint is correct when the prediction for it lies st
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+
 import numpy as np
 
 PI6 = np.pi / 6.0
@@ -83,9 +85,23 @@ def pck_oracle(pred_xy, gt_xy, gt_visible, box_size, alpha: float = 0.1) -> tupl
     return int(np.sum(dist.min(axis=1) < limit)), int(visible.sum())
 
 
+def _finite_mean(values) -> float:
+    """Mean of the finite values (None, NaN and inf left out); NaN when none is finite."""
+    finite = [float(v) for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def category_mean(per_category: Mapping[str, Mapping[str, float]], keys: Sequence[str]) -> dict[str, float]:
+    """The paper's "mean" column: for each of ``keys``, the unweighted mean over categories of that figure.
+
+    per_category: category -> figures (e.g. ``rotation_metrics`` blocks). A category whose figure is NaN or
+    None (no objects, no keypoints) is left out of that key's mean; NaN when no category has it.
+    """
+    return {key: _finite_mean(block[key] for block in per_category.values()) for key in keys}
+
+
 def pck_table(counts: dict[str, tuple[int, int]]) -> dict[str, float]:
     """Per-category PCK from summed (correct, total) counts, plus "mean" over categories (paper Table 1)."""
     table = {cat: (c / t if t else float("nan")) for cat, (c, t) in sorted(counts.items())}
-    values = [v for v in table.values() if np.isfinite(v)]
-    table["mean"] = float(np.mean(values)) if values else float("nan")
+    table["mean"] = _finite_mean(table.values())
     return table

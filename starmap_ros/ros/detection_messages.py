@@ -3,7 +3,8 @@
 Two inputs give boxes: vision_msgs/msg/Detection2DArray (rclpy or rosbags messages, read by attribute) and
 the box-table PointCloud2 of DESIGN.md (fields x_min, y_min, x_max, y_max, score, class_id). Both become a
 ``Boxes``: corners (x_min, y_min, x_max, y_max) in image pixels (0-based, x = column, pixel centres at
-integers, so the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5]), scores and string class ids.
+integers, so the image spans [-0.5, W - 0.5] x [-0.5, H - 0.5]), scores, string class ids and detection ids
+(``Detection2D.id``; the box table has no ids, so its boxes get "").
 """
 
 from __future__ import annotations
@@ -48,17 +49,19 @@ def boxes_from_detection2d_array(msg) -> Boxes:
     """Boxes of a vision_msgs/msg/Detection2DArray (Jazzy layout), in message order.
 
     Each detection's score and class id are those of its best hypothesis (results[j].hypothesis); a
-    detection without results gets score 1.0 and class id "". Rotated boxes become their axis-aligned
-    enclosing box. Values are not checked here: run ``validate_boxes``.
+    detection without results gets score 1.0 and class id "". ``Boxes.ids`` are the detections' ``id``
+    strings. Rotated boxes become their axis-aligned enclosing box. Values are not checked here (NaN or
+    negative sizes, repeated ids): run ``validate_boxes``.
     """
     if not hasattr(msg, "detections"):
         raise ValueError(f"expected a vision_msgs/msg/Detection2DArray, got {type(msg).__name__} "
                          "without 'detections' (set detections_type to match the topic)")
-    corners, scores, class_ids = [], [], []
+    corners, scores, class_ids, ids = [], [], [], []
     for i, detection in enumerate(msg.detections):
         try:
             corners.append(_box_corners(detection.bbox))
             score, class_id = _best_hypothesis(detection.results)
+            ids.append(str(getattr(detection, "id", "")))  # a message without ids has none to check
         except AttributeError as exc:
             raise ValueError(f"detection {i} does not have the vision_msgs 4.x (Humble/Jazzy) layout "
                              f"bbox.center.position.x/.y, bbox.size_x/.size_y, results[].hypothesis: {exc}"
@@ -67,7 +70,7 @@ def boxes_from_detection2d_array(msg) -> Boxes:
         class_ids.append(class_id)
     if not corners:
         return Boxes.empty()
-    return Boxes(np.array(corners), np.array(scores), tuple(class_ids))
+    return Boxes(np.array(corners), np.array(scores), tuple(class_ids), tuple(ids))
 
 
 def boxes_from_box_table(msg) -> Boxes:

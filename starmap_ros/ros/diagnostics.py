@@ -24,11 +24,13 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+from starmap_ros.runtime import input_gate
+
 INPUT_COUNTERS = ("images", "detections", "camera_info")
-#: Drop reasons that each stand for one received image (see the module docstring).
-IMAGE_DROP_REASONS = ("frame_replaced", "bad_image", "bad_detections", "frame_failed", "image_zero_stamp",
-                      "image_future_stamp", "sync_image_overflow", "sync_image_unmatched", "sync_image_stale",
-                      "sync_image_reset")
+#: Drop reasons that each stand for one received image (see the module docstring): the worker's, then the
+#: input gate's (stamp checks and pairing: the names the bag tools count too).
+IMAGE_DROP_REASONS = ("frame_replaced", "bad_image", "bad_detections", "frame_failed",
+                      *input_gate.IMAGE_DROP_REASONS)
 
 
 @dataclass

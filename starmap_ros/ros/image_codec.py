@@ -16,6 +16,8 @@ import array as _array
 import cv2
 import numpy as np
 
+from starmap_ros.ros.compressed_format import CompressedFormatError, check_complete, parse_format, read_header
+
 #: encoding -> (channels, index of R, G, B in the pixel; None for mono)
 _ENCODINGS = {
     "rgb8": (3, (0, 1, 2)),
@@ -29,10 +31,19 @@ _TO_RGB = {"bgr8": cv2.COLOR_BGR2RGB, "mono8": cv2.COLOR_GRAY2RGB, "rgba8": cv2.
            "bgra8": cv2.COLOR_BGRA2RGB}
 
 _SIXTEEN_BIT = ("mono16", "rgb16", "bgr16", "rgba16", "bgra16", "16uc1", "16uc3", "16sc1")
+#: Largest image a CompressedImage header may claim (64 Mi pixels, e.g. 8192 x 8192): checked before decoding,
+#: so a hostile header never gets its pixels allocated.
+MAX_COMPRESSED_PIXELS = 64 * 1024 * 1024
 
 
 class ImageConversionError(ValueError):
-    """An image message that cannot become an array (or back); the text names the field and the fix."""
+    """An image message that cannot become an array (or back); the text names the field and the fix.
+    ``reason``: a short code for counting; compressed images give "unsupported_format", "empty",
+    "truncated", "corrupt", "too_large" or "bit_depth", everything else "invalid"."""
+
+    def __init__(self, message: str, reason: str = "invalid"):
+        super().__init__(message)
+        self.reason = reason
 
 
 def encoding_channels(encoding: str) -> int:
@@ -186,31 +197,52 @@ def array_to_image(image: np.ndarray, encoding: str, header=None, msg_type=None)
                          encoding=name, is_bigendian=0, step=width * channels)
 
 
-def compressed_image_to_array(msg) -> np.ndarray:
-    """A sensor_msgs/CompressedImage (jpeg or png) as an (H, W, 3) uint8 RGB array.
+def compressed_image_to_array(msg, max_pixels: int = MAX_COMPRESSED_PIXELS) -> np.ndarray:
+    """A sensor_msgs/CompressedImage (JPEG or PNG) as an (H, W, 3) uint8 RGB array.
 
-    ``format`` may be plain ("jpeg", "png") or image_transport's "<enc>; jpeg compressed <enc>" form.
-    compressedDepth (16-bit depth) and undecodable data raise ImageConversionError.
+    ``format`` may be plain ("jpeg", "png", "" = decided by the data) or image_transport's "<encoding>; jpeg
+    compressed <encoding>" form (``compressed_format.parse_format``). Before anything is decoded the JPEG
+    frame header or PNG IHDR is read: a header that claims more than ``max_pixels`` pixels, more than 8 bits
+    per sample, or data that is truncated or corrupt raises ImageConversionError, as do compressedDepth, an
+    unknown format and empty data. Grey images come back as three equal channels; alpha is dropped.
     """
-    fmt = str(getattr(msg, "format", "")).lower()
-    if "compresseddepth" in fmt:
+    try:
+        fmt = parse_format(getattr(msg, "format", ""))
+        flat = as_uint8_buffer(msg.data, "compressed image data")
+        if flat.size == 0:
+            raise CompressedFormatError(f"CompressedImage data is empty (format '{fmt.text}'): the publisher "
+                                        "sent no image; check the camera driver or the recording", "empty")
+        data = flat.tobytes()
+        header = read_header(data)
+        if header.pixels > int(max_pixels):
+            raise CompressedFormatError(
+                f"CompressedImage {header.codec} header claims {header.width} x {header.height} = "
+                f"{header.pixels} pixels, more than the limit of {int(max_pixels)}: not decoded (a corrupt or "
+                "hostile header; send smaller images, or raise max_pixels)", "too_large")
+        if header.bit_depth > 8:
+            raise CompressedFormatError(
+                f"CompressedImage {header.codec} has {header.bit_depth} bits per sample, which is not "
+                "supported (8-bit colour or grey only, as for raw images): compress 8-bit images", "bit_depth")
+        check_complete(data, header)
+    except CompressedFormatError as exc:
+        raise ImageConversionError(str(exc), exc.reason) from exc
+    # EXIF orientation is ignored, as image_transport's subscriber does: pixels stay in the sensor's layout,
+    # which camera_info describes
+    bgr = cv2.imdecode(flat, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    if bgr is None or bgr.shape[:2] != (header.height, header.width):
         raise ImageConversionError(
-            f"CompressedImage format '{msg.format}' is compressedDepth (16-bit depth), which is not "
-            "supported; record the colour image topic instead")
-    if fmt and not any(kind in fmt for kind in ("jpeg", "jpg", "png")):
-        raise ImageConversionError(f"CompressedImage format '{msg.format}' is not jpeg or png")
-    flat = as_uint8_buffer(msg.data, "compressed image data")
-    if flat.size == 0:
-        raise ImageConversionError("compressed image data is empty")
-    bgr = cv2.imdecode(flat, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ImageConversionError(
-            f"could not decode {flat.size} bytes of compressed image data (format '{msg.format}')")
-    return np.ascontiguousarray(bgr[:, :, ::-1])
+            f"could not decode {flat.size} bytes of {header.codec} data ({header.width} x {header.height}, "
+            f"format '{fmt.text}'): the compressed data is corrupt", "corrupt")
+    return np.ascontiguousarray(bgr if fmt.rgb_order else bgr[:, :, ::-1])
 
 
-def compress_image(image: np.ndarray, header, msg_type=None, fmt: str = "jpeg", quality: int = 95):
-    """Encode an (H, W, 3) RGB uint8 array as a sensor_msgs/CompressedImage (for test bags and tools)."""
+def compress_image(image: np.ndarray, header, msg_type=None, fmt: str = "jpeg", quality: int = 95,
+                   format_string: str | None = None):
+    """Encode an (H, W, 3) RGB uint8 array as a sensor_msgs/CompressedImage (for test bags and tools).
+
+    The file holds BGR, as image_transport writes it; ``format`` is ``fmt`` unless ``format_string`` is
+    given (e.g. image_transport's "rgb8; jpeg compressed bgr8").
+    """
     arr = np.asarray(image)
     if arr.dtype != np.uint8 or arr.ndim != 3 or arr.shape[2] != 3:
         raise ImageConversionError(f"compress_image needs an (H, W, 3) uint8 RGB array, got {arr.shape} "
@@ -223,4 +255,5 @@ def compress_image(image: np.ndarray, header, msg_type=None, fmt: str = "jpeg", 
         raise ImageConversionError(f"OpenCV could not encode a {arr.shape} image as {fmt}")
     if msg_type is None:
         from sensor_msgs.msg import CompressedImage as msg_type
-    return build_message(msg_type, message_bytes(encoded, msg_type), header=header, format=fmt)
+    return build_message(msg_type, message_bytes(encoded, msg_type), header=header,
+                         format=fmt if format_string is None else format_string)

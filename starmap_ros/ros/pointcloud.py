@@ -14,11 +14,14 @@ import numpy as np
 from starmap_ros.ros.image_codec import as_uint8_buffer, build_message, is_rosbags_type, message_bytes
 
 #: One point per keypoint: object index in the frame's detection order, template keypoint id (-1 = none),
-#: image pixel position (u = column, v = row), peak score, depth channel (crop-side units, toward the camera)
-#: and the canonical-frame (CanView) location.
+#: image pixel position (u = column, v = row), peak score, depth channel (crop-side units, toward the camera),
+#: the canonical-frame (CanView) location, and x, y, z: the keypoint on its pixel ray at the object's depth in
+#: the optical frame (metres with metric depth, else at unit depth), so RViz can show the cloud. x, y, z come
+#: last so that readers of the first nine fields by offset keep working.
 KEYPOINT_DTYPE = np.dtype([
     ("object_index", "<i4"), ("keypoint_id", "<i4"), ("u", "<f4"), ("v", "<f4"), ("score", "<f4"),
     ("depth", "<f4"), ("canview_x", "<f4"), ("canview_y", "<f4"), ("canview_z", "<f4"),
+    ("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
 ])
 
 #: One point per detection box, corners in image pixels, header = the image's.

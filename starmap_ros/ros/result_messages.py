@@ -4,7 +4,8 @@ Every message takes the image's header, so poses are in the image's optical fram
 z forward).
 Orientation: the object's canonical frame in the optical frame (``ObjectResult.quaternion``, x, y, z, w).
 ``PoseArray`` has one pose per input detection, in order; a detection without an estimate has the zero
-quaternion (0, 0, 0, 0), which is not a rotation and marks "no estimate" for consumers.
+quaternion (0, 0, 0, 0), which is not a rotation and marks "no estimate" for consumers. The keypoint cloud's
+x, y, z put each keypoint on its pixel ray at the object's depth (the same depth as the position below).
 
 Position: on the ray through the box centre. Without camera intrinsics the camera is assumed to be a pinhole
 with focal length = image width in pixels (about 53 degrees horizontal field of view) and the principal point
@@ -69,8 +70,29 @@ def object_position(obj: ObjectResult, camera: PinholeCamera, object_size_m: flo
     return depth * camera.ray(float(u), float(v))
 
 
-def keypoint_table(frame: FrameResult) -> np.ndarray:
-    """All keypoints of a frame as a KEYPOINT_DTYPE array, objects in detection order."""
+def _size_for(obj: ObjectResult, sizes: dict | None) -> float | None:
+    return (sizes or {}).get(obj.category)
+
+
+def keypoint_points(obj: ObjectResult, camera: PinholeCamera, object_size_m: float | None = None
+                    ) -> np.ndarray:
+    """(K, 3) optical-frame points of an object's keypoints: each pixel's ray scaled to the object's depth
+    (``object_position``'s z: metres with metric depth, else 1)."""
+    depth = float(object_position(obj, camera, object_size_m)[2])
+    xy = np.asarray(obj.keypoints_xy, dtype=np.float64).reshape(-1, 2)
+    rays = np.stack([(xy[:, 0] - camera.cx) / camera.fx, (xy[:, 1] - camera.cy) / camera.fy,
+                     np.ones(xy.shape[0])], axis=1)
+    return depth * rays
+
+
+def keypoint_table(frame: FrameResult, camera: PinholeCamera | None = None, sizes: dict | None = None
+                   ) -> np.ndarray:
+    """All keypoints of a frame as a KEYPOINT_DTYPE array, objects in detection order.
+
+    x, y, z: ``keypoint_points`` with ``camera`` (None: ``PinholeCamera.assumed`` of the frame's image shape)
+    and the category sizes in metres (``object_sizes``; None: unit depth).
+    """
+    camera = camera if camera is not None else PinholeCamera.assumed(frame.image_shape)
     rows = []
     for obj in frame.objects:
         table = np.zeros(obj.num_keypoints, dtype=KEYPOINT_DTYPE)
@@ -79,15 +101,16 @@ def keypoint_table(frame: FrameResult) -> np.ndarray:
         if obj.num_keypoints:
             table["u"], table["v"] = obj.keypoints_xy[:, 0], obj.keypoints_xy[:, 1]
             table["canview_x"], table["canview_y"], table["canview_z"] = obj.canview.T
+            table["x"], table["y"], table["z"] = keypoint_points(obj, camera, _size_for(obj, sizes)).T
         table["score"] = obj.keypoint_scores
         table["depth"] = obj.depth
         rows.append(table)
     return np.concatenate(rows) if rows else np.zeros(0, dtype=KEYPOINT_DTYPE)
 
 
-def keypoints_message(frame: FrameResult, header):
-    """sensor_msgs/PointCloud2 with one KEYPOINT_DTYPE point per keypoint."""
-    return structured_to_pointcloud2(keypoint_table(frame), header)
+def keypoints_message(frame: FrameResult, header, camera: PinholeCamera | None = None, sizes: dict | None = None):
+    """sensor_msgs/PointCloud2 with one KEYPOINT_DTYPE point per keypoint (``keypoint_table``)."""
+    return structured_to_pointcloud2(keypoint_table(frame, camera, sizes), header)
 
 
 def _pose(position, quaternion):
@@ -96,10 +119,6 @@ def _pose(position, quaternion):
     x, y, z, w = (float(q) for q in quaternion)
     return Pose(position=Point(x=float(position[0]), y=float(position[1]), z=float(position[2])),
                 orientation=Quaternion(x=x, y=y, z=z, w=w))
-
-
-def _size_for(obj: ObjectResult, sizes: dict | None) -> float | None:
-    return (sizes or {}).get(obj.category)
 
 
 def pose_stamped_messages(frame: FrameResult, header, camera: PinholeCamera, sizes: dict | None = None
@@ -148,8 +167,7 @@ def marker_array_message(frame: FrameResult, header, camera: PinholeCamera, size
                           pose=_pose((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0)))
             dots.scale.x = dots.scale.y = dots.scale.z = 0.05 * length
             dots.color = ColorRGBA(r=1.0, g=1.0, b=0.0, a=1.0)
-            for u, v in obj.keypoints_xy:
-                p = float(position[2]) * camera.ray(float(u), float(v))
+            for p in keypoint_points(obj, camera, _size_for(obj, sizes)):
                 dots.points.append(Point(x=float(p[0]), y=float(p[1]), z=float(p[2])))
             markers.append(dots)
     return MarkerArray(markers=markers)

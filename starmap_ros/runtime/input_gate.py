@@ -1,35 +1,53 @@
-"""Pairing images with their detections by header stamp, and the newest-frame slot (no ROS needed).
+"""The input gate: which images and detection sets reach the pipeline, paired, and why the others did not.
 
-``StampSynchronizer`` replaces message_filters (not installable here). Stamps are integer nanoseconds
-(``stamp_to_ns`` turns a builtin_interfaces/Time into one). Policy, deterministic for a given arrival order:
-- queued images are served oldest first; for each, a detection set with the same stamp matches at once
-  (exact match first);
-- otherwise an image and a detection set within ``slop_s`` of each other match as soon as each is the
-  other's nearest queued counterpart (a closer one arriving later is not waited for; ties go to the
-  earlier stamp);
-- after a match, queued images and detection sets at or before the matched stamps can never match any
-  more and are dropped ("image_unmatched", "detections_unmatched"); later arrivals at or before them are
-  dropped on arrival ("image_stale", "detections_stale");
-- each queue holds at most ``queue_size`` entries; beyond that the oldest stamp goes
-  ("image_overflow", "detections_overflow");
-- with ``reset_after_s``, an arrival that far or farther behind the last matched stamp of its stream is a
-  jump back (publisher restarted, bag looped), not a late message: the pairing restarts (queued entries are
-  dropped as "image_reset" / "detections_reset", ``resets`` counts it) and the arrival is queued.
-``stamp_problem`` flags stamps that must not reach the synchroniser at all (zero or far in the future: one
-such pair would make every later message stale).
-The lock is held only for these queue operations; callers process the returned pairs outside it.
+The node and the bag tools (``bag/frames.py``: ``starmap-bag run`` and ``tune``) feed every image and
+detection set, with its header stamp and the receiving clock's time, to one ``InputGate``:
+1. stamp checks: a stamp of 0 ("zero_stamp") or more than ``max_future_s`` ahead of the clock
+   ("future_stamp") is dropped on arrival: one such pair would make every later message stale;
+2. pairing: a ``PairingStrategy`` pairs images with detection sets (``StampSynchronizer``: exact stamp
+   first, then within the slop; see ``stamp_sync``); without one (whole-image mode) each admitted image
+   passes alone;
+3. jump reset: a stamp ``jump_limit_s(slop)`` (STAMP_JUMP_S, or twice the slop) or more behind the last
+   paired one restarts the pairing (publisher restarted, bag looped) instead of being dropped as late;
+4. drop accounting, one name per reason, as the node's /diagnostics reports them: "<stream>_zero_stamp",
+   "<stream>_future_stamp" and "sync_<stream>_<what>" (what: overflow, unmatched, stale, reset), stream
+   "image" or "detections". ``IMAGE_DROP_REASONS`` each stand for one image: every image given to the gate
+   is released in a pair, dropped under one of them, or still pending (``pending``).
+
+Clock: the node passes its ROS clock's time; the bag tools the message's bag receive time (what the
+recorder's clock read on arrival). ``now_ns`` <= 0 (a sim clock that has not started, a bag without receive
+times) skips the future check. Thread-safe: one lock around the checks and the pairing; callers handle the
+returned pairs outside it. The pairing strategy is swappable (``InputGate(pairing)``), e.g. for an offline
+mode that pairs by exact stamp across a whole bag.
 """
 
 from __future__ import annotations
 
-import bisect
-import math
 import threading
+from collections import Counter
 from dataclasses import dataclass
+from typing import Protocol
 
-SYNC_DROP_REASONS = ("image_overflow", "detections_overflow", "image_unmatched", "detections_unmatched",
-                     "image_stale", "detections_stale", "image_reset", "detections_reset")
+from starmap_ros.runtime.frame_slot import LatestFrameSlot
+from starmap_ros.runtime.stamp_sync import SYNC_DROP_REASONS, MatchedPair, StampSynchronizer
+
+__all__ = ["DROP_REASONS", "IMAGE_DROP_REASONS", "MAX_FUTURE_STAMP_S", "STAMP_JUMP_S", "STAMP_PROBLEMS",
+           "SYNC_DROP_REASONS", "Admission", "InputGate", "LatestFrameSlot", "MatchedPair", "PairingStrategy",
+           "StampSynchronizer", "jump_limit_s", "jump_message", "stamp_problem", "stamp_to_ns"]
+
+MAX_FUTURE_STAMP_S = 10.0  # s; clocks of one robot agree far better, a larger lead is a broken stamp
+STAMP_JUMP_S = 2.0  # s; a stamp this far behind the last paired one is a restart, not a late message
 STAMP_PROBLEMS = ("zero_stamp", "future_stamp")
+IMAGE_DROP_REASONS = ("image_zero_stamp", "image_future_stamp", "sync_image_overflow", "sync_image_unmatched",
+                      "sync_image_stale", "sync_image_reset")
+DETECTIONS_DROP_REASONS = tuple(reason.replace("image", "detections") for reason in IMAGE_DROP_REASONS)
+DROP_REASONS = IMAGE_DROP_REASONS + DETECTIONS_DROP_REASONS
+STAMP_ADVICE = {
+    "zero_stamp": "its header stamp is 0 (the publisher does not stamp its messages): stamps pair images "
+                  "with detections and date the outputs, so fill header.stamp in the driver",
+    "future_stamp": "its header stamp is {ahead:.1f} s ahead of {clock} (limit {limit:g} s): synchronise the "
+                    "clocks (e.g. chrony), or use sim time in every node",
+}
 
 
 def stamp_to_ns(stamp) -> int:
@@ -47,220 +65,123 @@ def stamp_problem(stamp_ns: int, now_ns: int, max_future_s: float) -> str | None
     return None
 
 
-@dataclass(frozen=True)
-class MatchedPair:
-    """An image and its detections; ``stamp_ns`` is the image's stamp."""
-
-    image: object
-    detections: object
-    stamp_ns: int
-
-    def __iter__(self):
-        # lets callers unpack ``image, detections, stamp = pair``
-        return iter((self.image, self.detections, self.stamp_ns))
+def jump_limit_s(slop_s: float) -> float:
+    """Backward stamp jump (s) that restarts the pairing: STAMP_JUMP_S, or twice the slop when that is more
+    (a message late by up to the slop is still an ordinary late message)."""
+    return max(STAMP_JUMP_S, 2.0 * float(slop_s))
 
 
-class _StampQueue:
-    """Entries (stamp_ns, sequence, item) by stamp; the sequence keeps equal stamps in arrival order."""
+class PairingStrategy(Protocol):
+    """How images meet their detection sets (``StampSynchronizer`` is one).
 
-    def __init__(self):
-        self.entries: list[tuple[int, int, object]] = []
-        self._sequence = 0
-
-    def insert(self, stamp_ns: int, item) -> None:
-        self._sequence += 1
-        bisect.insort(self.entries, (stamp_ns, self._sequence, item), key=lambda e: (e[0], e[1]))
-
-    def drop_oldest(self) -> None:
-        self.entries.pop(0)
-
-    def drop_up_to(self, stamp_ns: int) -> int:
-        """Remove the entries with stamp <= stamp_ns; returns how many."""
-        keep = bisect.bisect_right(self.entries, stamp_ns, key=lambda e: e[0])
-        del self.entries[:keep]
-        return keep
-
-    def nearest(self, stamp_ns: int) -> int | None:
-        """Index of the entry nearest ``stamp_ns`` (the earlier one on a tie), or None when empty."""
-        if not self.entries:
-            return None
-        pos = bisect.bisect_left(self.entries, stamp_ns, key=lambda e: e[0])
-        candidates = [i for i in (pos - 1, pos) if 0 <= i < len(self.entries)]
-        return min(candidates, key=lambda i: (abs(self.entries[i][0] - stamp_ns), i))
-
-
-class StampSynchronizer:
-    """Thread-safe pairing of images and detection sets by stamp (see the module docstring for the policy).
-
-    slop_s: largest stamp difference in seconds for an approximate match (0 = exact only).
-    queue_size: entries kept per stream while waiting for a counterpart (>= 1).
-    reset_after_s: backward jump in seconds that restarts the pairing (None = never; see the module doc).
+    ``add_image`` / ``add_detections`` queue an item and return the ``MatchedPair``s that became ready;
+    ``counters`` gives counts by SYNC_DROP_REASONS (missing = 0) plus "matched"; ``pending`` is (queued
+    images, queued detection sets); ``resets`` counts restarts after a jump back, ``last_jump_s`` the latest
+    jump in seconds (a strategy that never restarts leaves both 0).
     """
 
-    def __init__(self, slop_s: float, queue_size: int, reset_after_s: float | None = None):
-        if not (math.isfinite(slop_s) and slop_s >= 0):
-            raise ValueError(f"slop_s must be a finite number of seconds >= 0, got {slop_s}")
-        if int(queue_size) < 1 or int(queue_size) != queue_size:
-            raise ValueError(f"queue_size must be an integer >= 1, got {queue_size}")
-        if reset_after_s is not None and not (math.isfinite(reset_after_s) and reset_after_s > 0):
-            raise ValueError(f"reset_after_s must be a finite number of seconds > 0 or None (never), got "
-                             f"{reset_after_s}")
-        self.reset_ns = None if reset_after_s is None else int(round(reset_after_s * 1e9))
-        self.resets = 0
-        self.last_jump_s = 0.0
-        self.slop_ns = int(round(slop_s * 1e9))
-        self.queue_size = int(queue_size)
+    resets: int
+    last_jump_s: float
+
+    def add_image(self, stamp_ns: int, item) -> list[MatchedPair]: ...
+
+    def add_detections(self, stamp_ns: int, item) -> list[MatchedPair]: ...
+
+    def counters(self) -> dict[str, int]: ...
+
+    def pending(self) -> tuple[int, int]: ...
+
+
+@dataclass(frozen=True)
+class Admission:
+    """What the gate did with one arrival. pairs: the pairs it released (image, detections, image stamp in
+    ns); dropped: the drop reason when the arrival itself was dropped (a stamp problem or "sync_*_stale"),
+    else None; advice: what to fix, for stamp problems; jump_s: seconds the stamps jumped back when this
+    arrival restarted the pairing, else None."""
+
+    pairs: tuple[MatchedPair, ...] = ()
+    dropped: str | None = None
+    advice: str | None = None
+    jump_s: float | None = None
+
+
+class InputGate:
+    """Stamp checks, pairing, jump reset and drop accounting in front of the pipeline (see the module doc).
+
+    pairing: the PairingStrategy, or None for whole-image mode (no detections: each image passes alone).
+    max_future_s: largest lead of a stamp over the clock, seconds. clock_name: the clock as the advice for a
+    future stamp names it ("this node's clock", "the bag's receive time").
+    """
+
+    def __init__(self, pairing: PairingStrategy | None, max_future_s: float = MAX_FUTURE_STAMP_S,
+                 clock_name: str = "this node's clock"):
+        self.pairing = pairing
+        self.max_future_s = float(max_future_s)
+        self.clock_name = clock_name
         self._lock = threading.Lock()
-        self._images = _StampQueue()
-        self._detections = _StampQueue()
-        self._last_image_ns: int | None = None
-        self._last_detections_ns: int | None = None
-        self._counters = {reason: 0 for reason in SYNC_DROP_REASONS}
-        self._counters["matched"] = 0
+        self._stamp_drops: Counter = Counter()
+        self._released = 0
 
-    def add_image(self, stamp_ns: int, item) -> list[MatchedPair]:
-        """Queue an image; returns the pairs that became ready (usually zero or one)."""
-        return self._add(int(stamp_ns), item, is_image=True)
+    @classmethod
+    def by_stamp(cls, slop_s: float, queue_size: int, **kwargs) -> InputGate:
+        """The node's gate: a ``StampSynchronizer`` (``sync_slop``, ``sync_queue_size``) that restarts after
+        a jump of ``jump_limit_s(slop_s)``. kwargs go to ``InputGate``."""
+        return cls(StampSynchronizer(slop_s, queue_size, reset_after_s=jump_limit_s(slop_s)), **kwargs)
 
-    def add_detections(self, stamp_ns: int, item) -> list[MatchedPair]:
-        """Queue a detection set; returns the pairs that became ready (usually zero or one)."""
-        return self._add(int(stamp_ns), item, is_image=False)
+    @property
+    def pairs_detections(self) -> bool:
+        """False in whole-image mode."""
+        return self.pairing is not None
 
-    def counters(self) -> dict[str, int]:
-        """A snapshot of the drop counters by reason, plus "matched"."""
+    def add_image(self, stamp_ns: int, now_ns: int, item) -> Admission:
+        """Check and pair an image stamped ``stamp_ns`` arriving at clock time ``now_ns`` (both ns)."""
+        return self._admit("image", int(stamp_ns), int(now_ns), item)
+
+    def add_detections(self, stamp_ns: int, now_ns: int, item) -> Admission:
+        """Check and pair a detection set (ValueError in whole-image mode, which takes none)."""
+        if self.pairing is None:
+            raise ValueError("this input gate runs in whole-image mode (no pairing): it takes no detections")
+        return self._admit("detections", int(stamp_ns), int(now_ns), item)
+
+    def counts(self) -> dict[str, int]:
+        """Totals: every DROP_REASONS name, "released" (pairs or whole images let through) and
+        "stamp_jumps" (pairing restarts)."""
         with self._lock:
-            return dict(self._counters)
+            counts = {reason: 0 for reason in DROP_REASONS}
+            counts.update(self._stamp_drops)
+            if self.pairing is not None:
+                counts.update({f"sync_{k}": v for k, v in self.pairing.counters().items() if k != "matched"})
+            counts["released"] = self._released
+            counts["stamp_jumps"] = self.pairing.resets if self.pairing is not None else 0
+            return counts
 
     def pending(self) -> tuple[int, int]:
-        """(queued images, queued detection sets)."""
+        """(images, detection sets) waiting for a partner."""
+        return self.pairing.pending() if self.pairing is not None else (0, 0)
+
+    def _admit(self, stream: str, stamp_ns: int, now_ns: int, item) -> Admission:
+        problem = stamp_problem(stamp_ns, now_ns, self.max_future_s)
         with self._lock:
-            return len(self._images.entries), len(self._detections.entries)
-
-    def reset(self) -> None:
-        """Drop queued entries (counted as "image_reset" / "detections_reset") and forget the last matched
-        stamps (e.g. after a bag loop or clock jump)."""
-        with self._lock:
-            self._reset_locked()
-
-    def _reset_locked(self) -> None:
-        self._counters["image_reset"] += len(self._images.entries)
-        self._counters["detections_reset"] += len(self._detections.entries)
-        self._images, self._detections = _StampQueue(), _StampQueue()
-        self._last_image_ns = self._last_detections_ns = None
-
-    def _add(self, stamp_ns: int, item, is_image: bool) -> list[MatchedPair]:
-        kind = "image" if is_image else "detections"
-        with self._lock:
-            queue = self._images if is_image else self._detections
-            last = self._last_image_ns if is_image else self._last_detections_ns
-            if last is not None and stamp_ns <= last:
-                if self.reset_ns is None or last - stamp_ns < self.reset_ns:
-                    self._counters[f"{kind}_stale"] += 1
-                    return []
-                self._reset_locked()
-                self.resets += 1
-                self.last_jump_s = (last - stamp_ns) / 1e9
-                queue = self._images if is_image else self._detections
-            queue.insert(stamp_ns, item)
-            if len(queue.entries) > self.queue_size:
-                queue.drop_oldest()
-                self._counters[f"{kind}_overflow"] += 1
-            return self._release_matches()
-
-    def _release_matches(self) -> list[MatchedPair]:
-        pairs = []
-        while True:
-            match = self._find_match()
-            if match is None:
-                return pairs
-            i, j = match
-            image_ns, _, image = self._images.entries.pop(i)
-            detections_ns, _, detections = self._detections.entries.pop(j)
-            pairs.append(MatchedPair(image, detections, image_ns))
-            self._counters["matched"] += 1
-            self._last_image_ns, self._last_detections_ns = image_ns, detections_ns
-            self._counters["image_unmatched"] += self._images.drop_up_to(image_ns)
-            self._counters["detections_unmatched"] += self._detections.drop_up_to(detections_ns)
-
-    def _find_match(self) -> tuple[int, int] | None:
-        """(image index, detections index) of the oldest image that can match now, or None.
-
-        Per image an equal stamp wins; otherwise the nearest detection set within slop, provided the image
-        is that set's nearest image too.
-        """
-        detections = self._detections
-        if not detections.entries:
-            return None
-        exact = {}
-        for j, (stamp, _, _) in enumerate(detections.entries):
-            exact.setdefault(stamp, j)
-        for i, (stamp, _, _) in enumerate(self._images.entries):
-            if stamp in exact:
-                return i, exact[stamp]
-            if self.slop_ns == 0:
-                continue
-            j = detections.nearest(stamp)
-            det_stamp = detections.entries[j][0]
-            if abs(det_stamp - stamp) <= self.slop_ns and self._images.nearest(det_stamp) == i:
-                return i, j
-        return None
+            if problem is not None:
+                reason = f"{stream}_{problem}"
+                self._stamp_drops[reason] += 1
+                advice = STAMP_ADVICE[problem].format(ahead=(stamp_ns - now_ns) / 1e9, clock=self.clock_name,
+                                                      limit=self.max_future_s)
+                return Admission(dropped=reason, advice=advice)
+            if self.pairing is None:
+                self._released += 1
+                return Admission(pairs=(MatchedPair(item, None, stamp_ns),))
+            stale_key = f"{stream}_stale"
+            stale, resets = self.pairing.counters().get(stale_key, 0), self.pairing.resets
+            add = self.pairing.add_image if stream == "image" else self.pairing.add_detections
+            pairs = tuple(add(stamp_ns, item))
+            self._released += len(pairs)
+            dropped = f"sync_{stale_key}" if self.pairing.counters().get(stale_key, 0) > stale else None
+            jump_s = self.pairing.last_jump_s if self.pairing.resets != resets else None
+            return Admission(pairs, dropped, None, jump_s)
 
 
-class LatestFrameSlot:
-    """Holds only the newest unprocessed item: a producer ``put``s, a worker ``take``s.
-
-    Putting while an item is still waiting replaces it and counts a drop (inference slower than input).
-    ``close`` wakes every waiting ``take`` (for shutdown). Thread-safe.
-    """
-
-    def __init__(self):
-        self._condition = threading.Condition()
-        self._item = None
-        self._has_item = False
-        self._closed = False
-        self._dropped = 0
-        self._accepted = 0
-
-    def put(self, item) -> bool:
-        """Store ``item``; returns True when it replaced an unprocessed one (counted in ``dropped``)."""
-        with self._condition:
-            replaced = self._has_item
-            if replaced:
-                self._dropped += 1
-            self._item, self._has_item = item, True
-            self._accepted += 1
-            self._condition.notify()
-            return replaced
-
-    def take(self, timeout: float | None = 0.0):
-        """The waiting item (removing it), or None after ``timeout`` s (None = wait forever) or on close."""
-        with self._condition:
-            if timeout is None or timeout > 0:
-                self._condition.wait_for(lambda: self._has_item or self._closed, timeout=timeout)
-            if not self._has_item:
-                return None
-            item, self._item, self._has_item = self._item, None, False
-            return item
-
-    def close(self) -> None:
-        """Wake all waiters; later ``take`` calls still return a waiting item, then None without waiting."""
-        with self._condition:
-            self._closed = True
-            self._condition.notify_all()
-
-    @property
-    def closed(self) -> bool:
-        with self._condition:
-            return self._closed
-
-    @property
-    def dropped(self) -> int:
-        """Items replaced before a worker took them."""
-        with self._condition:
-            return self._dropped
-
-    @property
-    def accepted(self) -> int:
-        """Items ever put."""
-        with self._condition:
-            return self._accepted
+def jump_message(jump_s: float) -> str:
+    """The warning for a pairing restart after stamps jumped back by ``jump_s`` seconds."""
+    return (f"stamps jumped back by {jump_s:.1f} s (publisher restarted or bag looped): pairing restarted, "
+            "queued messages dropped")

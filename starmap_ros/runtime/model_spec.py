@@ -10,9 +10,13 @@ Normalisation constants live here and nowhere else.
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+from starmap_ros.core.keypoint_ids import templates_from_json
 
 INPUT_NAME = "image"
 OUTPUT_NAME = "starmap"
@@ -43,6 +47,31 @@ class ModelSpec:
             raise ValueError(f"model spec: channels {tuple(self.channels)} differ from the decoder's {CHANNELS}")
         if len(self.mean) != 3 or len(self.std) != 3 or min(self.std) <= 0:
             raise ValueError(f"model spec: mean/std must be 3 values with std > 0, got {self.mean}/{self.std}")
+
+    @classmethod
+    def for_model(
+        cls,
+        input_size: int,
+        output_size: int,
+        config: Mapping[str, Any] | None = None,
+        templates: Mapping[str, Any] | None = None,
+    ) -> ModelSpec:
+        """The spec of a network with crop side ``input_size`` and grid side ``output_size`` (pixels), the
+        default normalisation and channels; the one place that serialises a spec's JSON parts.
+
+        ``config``: JSON-able facts about the model (training config, progress, metrics...), written as compact
+        JSON; values JSON cannot hold are written as their ``str()``. ``templates``: the templates JSON object
+        (``keypoint_ids.templates_from_json`` format), checked here so that a bad one fails now rather than
+        when the model is loaded; None means no categories.
+        """
+        templates = {"categories": {}} if templates is None else dict(templates)
+        templates_from_json(templates)  # raises ValueError naming the malformed part
+        return cls(
+            input_size=int(input_size),
+            output_size=int(output_size),
+            config_json=json.dumps(dict(config or {}), separators=(",", ":"), default=str),
+            templates_json=json.dumps(templates, separators=(",", ":")),
+        )
 
     def to_metadata(self) -> dict[str, str]:
         """ONNX metadata_props entries (all strings)."""

@@ -1,44 +1,58 @@
 """The ROS-free StarMap pipeline: (RGB image, detection boxes) -> per-object keypoints and orientations.
 
 One pipeline serves the node, the bag tools and the tests. For a frame it validates the boxes
-(``detections.validate_boxes``), cuts one square crop per kept box (``crop.crop_transform_for_box`` +
-``warp_crop``), normalises them (``ModelSpec.normalize``), runs all crops in one batched model call, and
-decodes each output (``decode.decode``), solves its viewpoint (``viewpoint.solve_viewpoint``) and names its
-keypoints (``keypoint_ids.assign_keypoint_ids`` with the model's own category templates,
-``ModelSpec.templates_json``).
+(``boxes.validate_boxes``), cuts one square crop per kept box, normalises them (``ModelSpec.normalize``), runs
+all crops in one batched model call, and decodes each output (``decode.decode``), solves its viewpoint
+(``viewpoint.solve_viewpoint``) and names its keypoints (``keypoint_ids.assign_keypoint_ids`` with the model's
+own category templates, ``ModelSpec.templates_json``).
 
-Frames: rotations go from the object's canonical frame to the crop's view frame (x right, y up, z toward
-the camera) and, for ROS, to the image's optical frame (x right, y down, z forward;
-``geometry.view_to_optical``).
-The crop is treated as seen along the camera axis (the paper's weak-perspective approximation): no correction
-is applied for a box away from the image centre. Keypoints are reported in image pixels (0-based, x = column).
+Crops: without camera intrinsics, today's affine crop (``crop.crop_transform_for_box`` + ``warp_crop``): the
+crop is treated as seen along the camera axis (the paper's weak-perspective approximation), which is wrong by
+up to the angle between the optical axis and the object's ray for a box away from the image centre. With
+``intrinsics`` (``core.intrinsics.PinholeIntrinsics``), the perspective-correct crop
+(``perspective.perspective_crop_for_box``): a virtual camera turned by R_v toward the box centre.
+
+Frames: the network's rotation goes from the object's canonical frame to the crop camera's view frame
+(x right, y up, z toward the camera; ``ObjectResult.rotation_view``). ``rotation_optical`` / ``quaternion``
+are in the real image's optical frame (x right, y down, z forward): ``geometry.view_to_optical`` of it, and
+for a perspective crop then ``R_v^T @`` that (``ObjectResult.virtual_rotation`` holds R_v). Keypoints are
+reported in original-image pixels (0-based, x = column), through the crop's inverse map.
 
 ``process_outputs`` is split out so that cached network outputs can be decoded again with other settings
-(the bag tuning tool) without re-running the model.
+(the bag tuning tool) without re-running the model. The result dataclasses live in ``runtime.results`` and
+are importable from here as well.
 """
-
 from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Protocol
 
 import numpy as np
 
 from starmap_ros.core.boxes import Boxes, box_drop_reasons, validate_boxes
-from starmap_ros.core.crop import CropTransform, crop_transform_for_box, warp_crop
+from starmap_ros.core.crop import CropMap, crop_transform_for_box
 from starmap_ros.core.decode import Keypoints, decode_batch
 from starmap_ros.core.geometry import quaternion_from_matrix, view_to_optical
+from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
+from starmap_ros.core.perspective import perspective_crop_for_box, real_optical_rotation
 from starmap_ros.core.viewpoint import METHODS, ViewpointSolution, solve_viewpoints
 from starmap_ros.runtime.model_spec import ModelSpec
+from starmap_ros.runtime.results import (
+    REJECTED_PREFIX,
+    STATUS_DEGENERATE,
+    STATUS_OK,
+    STATUS_TOO_FEW,
+    FrameResult,
+    FrameTiming,
+    ObjectResult,
+    PreparedCrops,
+)
 
-STATUS_OK = "ok"
-STATUS_TOO_FEW = "too_few_keypoints"
-STATUS_DEGENERATE = "degenerate"
-REJECTED_PREFIX = "rejected_box:"
-
+__all__ = ["REJECTED_PREFIX", "STATUS_DEGENERATE", "STATUS_OK", "STATUS_TOO_FEW", "DecodeConfig", "FrameResult",
+           "FrameTiming", "ModelRunner", "ObjectResult", "PreparedCrops", "StarMapPipeline"]
 
 class ModelRunner(Protocol):
     """What the pipeline needs from a model: its ``ModelSpec`` and a batched ``run`` (``StarMapSession``)."""
@@ -90,86 +104,6 @@ class DecodeConfig:
         return replace(self, **changes)
 
 
-@dataclass(frozen=True)
-class ObjectResult:
-    """One input detection. Arrays: keypoints_xy (K, 2) image px; keypoint_scores, keypoint_ids (-1 = no
-    template point), depth (K,) crop-side units toward the camera; canview (K, 3) canonical units.
-    rotation_view / rotation_optical (3, 3) canonical -> view / optical frame, quaternion (x, y, z, w) in the
-    optical frame, scale (canonical -> crop-side units), all None without an estimate. transform: the crop
-    (None for a rejected box)."""
-
-    detection_index: int
-    box: np.ndarray
-    class_id: str
-    category: str
-    detection_score: float
-    status: str
-    keypoints_xy: np.ndarray
-    keypoint_scores: np.ndarray
-    keypoint_ids: np.ndarray
-    canview: np.ndarray
-    depth: np.ndarray
-    rotation_view: np.ndarray | None = None
-    rotation_optical: np.ndarray | None = None
-    quaternion: np.ndarray | None = None
-    scale: float | None = None
-    residual: float | None = None
-    transform: CropTransform | None = None
-
-    @property
-    def has_estimate(self) -> bool:
-        return self.rotation_optical is not None
-
-    @property
-    def num_keypoints(self) -> int:
-        return int(self.keypoints_xy.shape[0])
-
-
-@dataclass(frozen=True)
-class FrameTiming:
-    """Milliseconds spent cropping + normalising, in the model call, and decoding + solving."""
-
-    crop_ms: float = 0.0
-    model_ms: float = 0.0
-    decode_ms: float = 0.0
-
-    @property
-    def total_ms(self) -> float:
-        return self.crop_ms + self.model_ms + self.decode_ms
-
-
-@dataclass(frozen=True)
-class FrameResult:
-    """All detections of one frame in input order, the rejected-box counts by reason, and the timing.
-    non_finite_crops: crops whose model output held NaN or inf (a broken model; such values never become
-    keypoints, so those objects usually end without an estimate)."""
-
-    objects: list[ObjectResult]
-    dropped: dict[str, int]
-    timing: FrameTiming
-    image_shape: tuple[int, int]
-    whole_image: bool = False
-    non_finite_crops: int = 0
-
-    @property
-    def num_estimates(self) -> int:
-        return sum(1 for o in self.objects if o.has_estimate)
-
-
-@dataclass(frozen=True)
-class PreparedCrops:
-    """The model input of a frame: batch float32 (N, 3, S, S), one transform per kept box, all input boxes,
-    the kept boxes and their indices into the input, each rejected input index's reason, counts by reason."""
-
-    batch: np.ndarray
-    boxes: Boxes
-    transforms: list[CropTransform]
-    kept: Boxes
-    kept_indices: np.ndarray
-    rejected: dict[int, str] = field(default_factory=dict)
-    dropped: dict[str, int] = field(default_factory=dict)
-
-
 def _as_boxes(boxes) -> Boxes:
     if isinstance(boxes, Boxes):
         return boxes
@@ -189,6 +123,13 @@ def _check_image(image) -> np.ndarray:
     return arr
 
 
+def _as_intrinsics(intrinsics) -> PinholeIntrinsics | None:
+    """None, a PinholeIntrinsics, or a 3 x 3 K (pixels, no distortion) -> PinholeIntrinsics or None."""
+    if intrinsics is None or isinstance(intrinsics, PinholeIntrinsics):
+        return intrinsics
+    return PinholeIntrinsics.from_matrix(intrinsics)
+
+
 def _finite_scores(keypoints: Keypoints) -> Keypoints:
     """Drop keypoints with non-finite scores (a broken model; counted as non_finite_crops)."""
     finite = np.isfinite(keypoints.scores)
@@ -198,50 +139,68 @@ def _finite_scores(keypoints: Keypoints) -> Keypoints:
 class StarMapPipeline:
     """Crops, one batched model call, decoding. ``runner``: a ``StarMapSession`` or anything with ``spec``
     and ``run``. ``class_names`` maps a detection class id (string) to a template category; ids not in it
-    are used as category names themselves, and unknown categories get keypoint ids -1."""
+    are used as category names themselves, and unknown categories get keypoint ids -1. ``templates``
+    replaces the model's own category templates (the evaluation scores ids against its data's templates)."""
 
     def __init__(self, runner: ModelRunner, config: DecodeConfig | None = None,
-                 class_names: dict[str, str] | None = None):
+                 class_names: dict[str, str] | None = None, templates: dict[str, Template] | None = None):
         self.runner = runner
         self.spec: ModelSpec = runner.spec
         self.config = config or DecodeConfig()
         self.class_names = dict(class_names or {})
+        self.templates: dict[str, Template] = dict(templates) if templates is not None else \
+            self._model_templates()
+
+    def _model_templates(self) -> dict[str, Template]:
         try:
-            self.templates: dict[str, Template] = templates_from_json(json.loads(self.spec.templates_json))
+            return templates_from_json(json.loads(self.spec.templates_json))
         except (ValueError, TypeError) as error:
             raise ValueError(f"the model's templates metadata is malformed: {error}") from error
 
     def category_of(self, class_id: str) -> str:
         return self.class_names.get(class_id, class_id)
 
-    def prepare_crops(self, image: np.ndarray, boxes=None, config: DecodeConfig | None = None
-                      ) -> PreparedCrops:
-        """Validate boxes (None = the whole image is one object) and build the normalised crop batch."""
+    def prepare_crops(self, image: np.ndarray, boxes=None, config: DecodeConfig | None = None,
+                      intrinsics=None) -> PreparedCrops:
+        """Validate boxes (None = the whole image is one object) and build the normalised crop batch.
+
+        ``intrinsics``: None for affine crops, or a ``PinholeIntrinsics`` (or a 3 x 3 K) of this image for
+        perspective crops; intrinsics that do not fit the image raise an ``intrinsics.IntrinsicsError``.
+        """
         cfg = config or self.config
         img = _check_image(image)
+        camera = _as_intrinsics(intrinsics)
+        if camera is not None:
+            camera.check_image_shape(img.shape)
         all_boxes = Boxes.whole_image(img.shape) if boxes is None else _as_boxes(boxes)
         kept, kept_indices, dropped = validate_boxes(all_boxes, img.shape, cfg.min_box_size,
                                                      cfg.max_detections)
         size = int(self.spec.input_size)
-        transforms = [crop_transform_for_box(box, size, cfg.crop_scale, img.shape) for box in kept.xyxy]
+        if camera is None:
+            transforms = [crop_transform_for_box(box, size, cfg.crop_scale, img.shape) for box in kept.xyxy]
+        else:
+            transforms = [perspective_crop_for_box(box, size, camera, cfg.crop_scale, img.shape)
+                          for box in kept.xyxy]
         crops = np.empty((len(transforms), size, size, 3), dtype=np.uint8)
         for i, transform in enumerate(transforms):
-            warp_crop(img, transform, out=crops[i])  # one warpAffine straight into the batch, no copy
-        # the per-box reasons come from the same rule validate_boxes applied (detections.box_drop_reasons)
+            transform.warp(img, out=crops[i])  # one warp straight into the batch, no copy
+        # the per-box reasons come from the same rule validate_boxes applied (boxes.box_drop_reasons)
         rejected = {i: reason for i, reason in enumerate(box_drop_reasons(all_boxes, img.shape, cfg.min_box_size,
                                                                           cfg.max_detections))
                     if reason is not None} if len(kept) < len(all_boxes) else {}
         return PreparedCrops(self.spec.normalize(crops), all_boxes, transforms, kept, kept_indices, rejected,
                              dropped)
 
-    def process(self, image: np.ndarray, boxes=None, config: DecodeConfig | None = None) -> FrameResult:
+    def process(self, image: np.ndarray, boxes=None, config: DecodeConfig | None = None,
+                intrinsics=None) -> FrameResult:
         """Run the pipeline on an RGB uint8 (H, W, 3) image and Boxes / (N, 4) boxes (None = whole image).
 
-        ``config`` overrides the pipeline's DecodeConfig for this frame.
+        ``config`` overrides the pipeline's DecodeConfig for this frame; ``intrinsics`` (a PinholeIntrinsics
+        or a 3 x 3 K of this image) switches to perspective-correct crops (see ``prepare_crops``).
         """
         cfg = config or self.config
         start = time.perf_counter()
-        prepared = self.prepare_crops(image, boxes, cfg)
+        prepared = self.prepare_crops(image, boxes, cfg, intrinsics)
         after_crop = time.perf_counter()
         outputs = self.runner.run(prepared.batch) if len(prepared.transforms) else \
             np.zeros((0, 5, self.spec.output_size, self.spec.output_size), np.float32)
@@ -269,7 +228,7 @@ class StarMapPipeline:
                             float(boxes.scores[index]), REJECTED_PREFIX + reason, np.zeros((0, 2)),
                             np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0))
 
-    def process_outputs(self, outputs: np.ndarray, transforms: list[CropTransform], boxes: Boxes,
+    def process_outputs(self, outputs: np.ndarray, transforms: list[CropMap], boxes: Boxes,
                         detection_indices=None, config: DecodeConfig | None = None) -> list[ObjectResult]:
         """Decode network outputs (N, 5, G, G) of the crops ``transforms`` of the kept ``boxes`` (N of each).
 
@@ -288,7 +247,7 @@ class StarMapPipeline:
         return [self._decode_object(keypoints[i], solutions[i], transforms[i], boxes, i, int(indices[i]), cfg)
                 for i in range(n)]
 
-    def _decode_object(self, keypoints: Keypoints, solution: ViewpointSolution | None, transform: CropTransform,
+    def _decode_object(self, keypoints: Keypoints, solution: ViewpointSolution | None, transform: CropMap,
                        boxes: Boxes, i: int, detection_index: int, cfg: DecodeConfig) -> ObjectResult:
         grid = int(keypoints.grid_shape[1])
         xy = transform.grid_to_image(keypoints.grid_xy, grid) if len(keypoints) else np.zeros((0, 2))
@@ -308,6 +267,9 @@ class StarMapPipeline:
         if solution is None:
             return ObjectResult(status=STATUS_DEGENERATE, **common)
         optical = view_to_optical(solution.rotation)
+        virtual = transform.virtual_rotation
+        if virtual is not None:  # the answer is in the virtual camera: back to the real one
+            optical = real_optical_rotation(optical, virtual)
         return ObjectResult(status=STATUS_OK, rotation_view=solution.rotation, rotation_optical=optical,
                             quaternion=quaternion_from_matrix(optical), scale=float(solution.scale),
-                            residual=float(solution.residual), **common)
+                            residual=float(solution.residual), virtual_rotation=virtual, **common)

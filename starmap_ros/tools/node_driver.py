@@ -1,122 +1,30 @@
-"""Driving a ``starmap_node`` process over DDS on loopback: start and stop it, feed it frames, collect
-answers.
+"""This process's side of a ``starmap_node`` over DDS on loopback: feed it frames, collect its answers.
 
-Used by the soak harness (``starmap_ros.tools.soak``) and the reliability tests. ``NodeProcess`` runs
-``python -m starmap_ros.ros.node`` with a params file in a loopback-only environment (``ROS_DOMAIN_ID``,
-``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the package's Fast DDS profile, ``ros.dds_env.dds_environment``).
-``NodeDriver`` is this process's side: an rclpy context on the same domain whose executor spins in a
-background thread, publishers on ``/image`` and ``/detections`` (box-table PointCloud2), and subscriptions
-to the node's ``~/poses`` (one answer per processed frame) and ``/diagnostics``.
+One client for the soak harness (``starmap_ros.tools.soak``), the node benchmark (``bench.node_overhead``) and
+the tests that talk to a node process. ``NodeDriver`` is an rclpy context on the node's domain whose executor
+spins in a background thread, with publishers on the node's inputs (``/image`` and ``/detections``, a
+box-table PointCloud2, by default) and subscriptions to the node's ``~/poses`` (one answer per processed frame)
+and ``/diagnostics``; ``subscribe`` adds any other topic (the node's keypoints, markers, raw bytes for a
+byte-wise comparison) as an ``Inbox``, and the parameter services are one call each. The node process itself
+is ``node_process.NodeProcess``.
 
 Times: stamps are integer nanoseconds of the system clock (the node's ROS clock without sim time), answers
-are timed with ``time.time_ns()`` on arrival, diagnostics with ``time.monotonic()`` seconds.
+and inbox messages are timed with ``time.time_ns()`` on arrival, diagnostics with ``time.monotonic()``
+seconds.
 """
 
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import yaml
 
-from starmap_ros.ros.dds_env import dds_environment
 from starmap_ros.ros.image_codec import array_to_image
 from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE, structured_to_pointcloud2
-
-NODE_NAME = "starmap_node"
-READY_TEXT = "starmap_node ready"
-
-
-def write_params_file(path, values: dict) -> Path:
-    """Write a starmap_node params YAML holding ``values`` (write floats as Python floats) and return it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump({f"/**/{NODE_NAME}": {"ros__parameters": dict(values)}}))
-    return path
-
-
-def resident_kib(pid: int) -> int | None:
-    """Resident memory (VmRSS, KiB) of process ``pid`` from /proc, or None when it is gone."""
-    try:
-        text = Path(f"/proc/{int(pid)}/status").read_text()
-    except OSError:
-        return None
-    for line in text.splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1])
-    return None
-
-
-class NodeProcess:
-    """A starmap_node subprocess. params_file: its --params-file; log_path: stdout + stderr go there;
-    ros_args: more ``--ros-args`` items (e.g. ["-p", "threads:=1"]); profile: use the Fast DDS profile."""
-
-    def __init__(self, params_file, domain_id: int, log_path, ros_args=(), profile: bool = True):
-        self.params_file = Path(params_file)
-        self.log_path = Path(log_path)
-        self.env = dds_environment(domain_id, profile=profile)
-        self.command = [
-            sys.executable,
-            "-m",
-            "starmap_ros.ros.node",
-            "--ros-args",
-            "--params-file",
-            str(self.params_file),
-            *ros_args,
-        ]
-        self.process: subprocess.Popen | None = None
-
-    def start(self) -> NodeProcess:
-        self.log_path.parent.mkdir(parents=True, exist_ok=True)
-        with open(self.log_path, "w") as handle:
-            self.process = subprocess.Popen(
-                self.command, env=self.env, stdout=handle, stderr=subprocess.STDOUT
-            )
-        return self
-
-    @property
-    def pid(self) -> int:
-        return self.process.pid
-
-    def log_text(self) -> str:
-        return self.log_path.read_text() if self.log_path.exists() else ""
-
-    def wait_ready(self, timeout: float = 60.0) -> None:
-        """Wait for the node's ready line; raises RuntimeError with the log when it exits or times out."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if READY_TEXT in self.log_text():
-                return
-            if self.process.poll() is not None:
-                raise RuntimeError(
-                    f"starmap_node exited with status {self.process.returncode}:\n{self.log_text()}"
-                )
-            time.sleep(0.1)
-        raise RuntimeError(f"starmap_node not ready after {timeout} s:\n{self.log_text()}")
-
-    def rss_kib(self) -> int | None:
-        return resident_kib(self.pid)
-
-    def stop(self, sig=signal.SIGINT, timeout: float = 20.0) -> int | None:
-        """Send ``sig`` and wait; returns the exit status, or None when it had to be killed."""
-        if self.process is None:
-            return None
-        if self.process.poll() is None:
-            self.process.send_signal(sig)
-            try:
-                self.process.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
-                return None
-        return self.process.returncode
+from starmap_ros.tools.node_process import NODE_NAME
 
 
 def blob_image(height: int, width: int, boxes, blobs: int = 5, seed: int = 0) -> np.ndarray:
@@ -148,6 +56,24 @@ def set_stamp(header, stamp_ns: int) -> None:
     header.stamp.sec, header.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
 
 
+def stamped_image(image: np.ndarray, stamp_ns: int, encoding: str = "rgb8",
+                  frame_id: str = "camera_optical_frame"):
+    """An rclpy sensor_msgs/Image of an (H, W, C) uint8 array with this stamp and frame."""
+    msg = array_to_image(image, encoding)
+    msg.header.frame_id = frame_id
+    set_stamp(msg.header, stamp_ns)
+    return msg
+
+
+def stamped_box_table(table: np.ndarray, stamp_ns: int, frame_id: str = "camera_optical_frame"):
+    """An rclpy box-table PointCloud2 of a structured array (BOX_TABLE_DTYPE, or any fields) with this stamp."""
+    from std_msgs.msg import Header
+
+    header = Header(frame_id=frame_id)
+    set_stamp(header, stamp_ns)
+    return structured_to_pointcloud2(table, header)
+
+
 def stamp_of(msg) -> int:
     return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
@@ -155,32 +81,68 @@ def stamp_of(msg) -> int:
 @dataclass(frozen=True)
 class Diagnostics:
     """One /diagnostics status of the node: arrival (monotonic s), level (0 OK, 1 WARN, 2 ERROR), message,
-    and its key/value pairs."""
+    its key/value pairs and the status name."""
 
     received_s: float
     level: int
     message: str
     values: dict
+    name: str = ""
 
     def count(self, key: str) -> int:
         """An integer value (0 when absent), e.g. ``count("dropped_bad_image")``."""
         return int(float(self.values.get(key, "0")))
 
 
+class Inbox:
+    """Messages of one topic as they arrive (filled by the driver's spin thread): (arrival ns, message)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._items: list[tuple[int, object]] = []
+
+    def put(self, msg) -> None:
+        arrival = time.time_ns()
+        with self._lock:
+            self._items.append((arrival, msg))
+
+    def messages(self) -> list:
+        with self._lock:
+            return [msg for _, msg in self._items]
+
+    def by_stamp(self) -> dict[int, list]:
+        """Header stamp (ns) -> the messages with that stamp, in arrival order (not for raw subscriptions)."""
+        grouped: dict[int, list] = {}
+        for msg in self.messages():
+            grouped.setdefault(stamp_of(msg), []).append(msg)
+        return grouped
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._items)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()
+
+
 class NodeDriver:
     """This process's side of the node's topics (see the module docstring). Use as a context manager."""
 
-    def __init__(self, domain_id: int, node_name: str = NODE_NAME, frame_id: str = "camera_optical_frame"):
+    def __init__(self, domain_id: int, node_name: str = NODE_NAME, frame_id: str = "camera_optical_frame",
+                 image_topic: str = "/image", detections_topic: str = "/detections"):
+        """``node_name``: the node's name, with its namespace if any ("cam/starmap_node"); the topics are the
+        node's inputs as remapped (publishers are reliable, depth 5)."""
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
-        from rcl_interfaces.srv import SetParameters
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile
         from sensor_msgs.msg import Image, PointCloud2
 
         self.frame_id = frame_id
-        self.node_name = node_name
+        self.node_path = "/" + node_name.strip("/")
+        self.node_name = self.node_path.rsplit("/", 1)[1]
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read by rcl at init: stay on this host
         self.context = rclpy.Context()
         rclpy.init(context=self.context, domain_id=int(domain_id))
@@ -188,13 +150,13 @@ class NodeDriver:
         self._lock = threading.Lock()
         self.answers: dict[int, tuple[int, int]] = {}  # stamp ns -> (arrival time ns, poses in the frame)
         self.diagnostics: list[Diagnostics] = []
-        self.image_pub = self.node.create_publisher(Image, "/image", QoSProfile(depth=5))
-        self.detections_pub = self.node.create_publisher(PointCloud2, "/detections", QoSProfile(depth=5))
-        self.node.create_subscription(PoseArray, f"/{node_name}/poses", self._on_poses, QoSProfile(depth=200))
+        self.image_pub = self.node.create_publisher(Image, image_topic, QoSProfile(depth=5))
+        self.detections_pub = self.node.create_publisher(PointCloud2, detections_topic, QoSProfile(depth=5))
+        self.node.create_subscription(PoseArray, f"{self.node_path}/poses", self._on_poses, QoSProfile(depth=200))
         self.node.create_subscription(
             DiagnosticArray, "/diagnostics", self._on_diagnostics, QoSProfile(depth=50)
         )
-        self._set_client = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+        self._clients: dict[str, object] = {}
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self._spin, name="node_driver_spin", daemon=True)
@@ -222,30 +184,38 @@ class NodeDriver:
                     int.from_bytes(bytes(status.level), "little"),
                     status.message,
                     {kv.key: kv.value for kv in status.values},
+                    status.name,
                 )
                 with self._lock:
                     self.diagnostics.append(record)
 
     # --- publishing --------------------------------------------------------------------------------------
     def image_message(self, image: np.ndarray, stamp_ns: int, encoding: str = "rgb8"):
-        msg = array_to_image(image, encoding)
-        msg.header.frame_id = self.frame_id
-        set_stamp(msg.header, stamp_ns)
-        return msg
+        return stamped_image(image, stamp_ns, encoding, self.frame_id)
 
     def detections_message(self, table: np.ndarray, stamp_ns: int):
-        from std_msgs.msg import Header
+        return stamped_box_table(table, stamp_ns, self.frame_id)
 
-        header = Header(frame_id=self.frame_id)
-        set_stamp(header, stamp_ns)
-        return structured_to_pointcloud2(table, header)
-
-    def publish(self, image_msg=None, detections_msg=None) -> None:
-        """Publish prepared messages (detections first, as a detector that answers quickly would)."""
+    def publish(self, image_msg=None, detections_msg=None, stamp_ns: int | None = None) -> int | None:
+        """Publish prepared messages (detections first, as a detector that answers quickly would); with
+        ``stamp_ns`` both headers get that stamp first. Returns the stamp given."""
+        for msg in (image_msg, detections_msg):
+            if msg is not None and stamp_ns is not None:
+                set_stamp(msg.header, stamp_ns)
         if detections_msg is not None:
             self.detections_pub.publish(detections_msg)
         if image_msg is not None:
             self.image_pub.publish(image_msg)
+        return stamp_ns
+
+    def subscribe(self, msg_type, topic: str, qos=None, raw: bool = False) -> Inbox:
+        """An Inbox filled with ``topic``'s messages (``qos``: a QoSProfile, default reliable depth 10;
+        ``raw``: serialised bytes instead of messages)."""
+        from rclpy.qos import QoSProfile
+
+        inbox = Inbox()
+        self.node.create_subscription(msg_type, topic, inbox.put, qos or QoSProfile(depth=10), raw=raw)
+        return inbox
 
     def send(self, image: np.ndarray, table: np.ndarray | None, stamp_ns: int | None = None) -> int:
         """Publish an RGB image and (unless None) its box table with one stamp (default: now); returns it."""
@@ -266,14 +236,14 @@ class NodeDriver:
         raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
 
     def wait_for_node(self, timeout: float = 30.0) -> None:
-        """Wait until the node subscribes to /image and /detections and answers on ~/poses."""
+        """Wait until the node subscribes to this driver's image and detections topics."""
         self.wait_until(
             lambda: (
                 self.image_pub.get_subscription_count() > 0
                 and self.detections_pub.get_subscription_count() > 0
             ),
             timeout,
-            "the node's subscriptions to /image and /detections",
+            f"the node's subscriptions to {self.image_pub.topic_name} and {self.detections_pub.topic_name}",
         )
 
     def answered(self, stamp_ns: int) -> tuple[int, int] | None:
@@ -299,19 +269,41 @@ class NodeDriver:
             lambda: next((d for d in self.diagnostics_since(since) if condition(d)), None), timeout, what
         )
 
+    def _call(self, service_type, name: str, request, timeout: float):
+        """Call the node's service ``~/<name>`` and return the response (TimeoutError when it does not
+        answer)."""
+        client = self._clients.get(name)
+        if client is None:
+            client = self._clients[name] = self.node.create_client(service_type, f"{self.node_path}/{name}")
+        if not client.wait_for_service(timeout_sec=timeout):
+            raise TimeoutError(f"{self.node_path}/{name} is not available")
+        future = client.call_async(request)
+        self.wait_until(future.done, timeout, f"the {name} answer")
+        return future.result()
+
     def set_parameters(self, timeout: float = 10.0, **values) -> list:
         """Set node parameters through its set_parameters service; returns the SetParametersResult list."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        if not self._set_client.wait_for_service(timeout_sec=timeout):
-            raise TimeoutError(f"/{self.node_name}/set_parameters is not available")
         request = SetParameters.Request(
             parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
         )
-        future = self._set_client.call_async(request)
-        self.wait_until(future.done, timeout, "the set_parameters answer")
-        return list(future.result().results)
+        return list(self._call(SetParameters, "set_parameters", request, timeout).results)
+
+    def get_parameters(self, *names: str, timeout: float = 10.0) -> dict:
+        """The node's current values of ``names`` (Python values) through its get_parameters service."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        answer = self._call(GetParameters, "get_parameters", GetParameters.Request(names=list(names)), timeout)
+        return {name: parameter_value_to_python(value) for name, value in zip(names, answer.values)}
+
+    def list_parameters(self, timeout: float = 10.0) -> set[str]:
+        """Every parameter name the node has declared (its list_parameters service)."""
+        from rcl_interfaces.srv import ListParameters
+
+        return set(self._call(ListParameters, "list_parameters", ListParameters.Request(), timeout).result.names)
 
     def close(self) -> None:
         import rclpy
@@ -327,7 +319,3 @@ class NodeDriver:
     def __exit__(self, *exc) -> None:
         self.close()
 
-
-def stop_quietly(process: NodeProcess | None, sig=signal.SIGINT) -> int | None:
-    """``process.stop(sig)`` when a process was started, else None (for ``finally`` blocks)."""
-    return None if process is None or process.process is None else process.stop(sig)

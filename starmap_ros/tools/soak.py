@@ -32,15 +32,8 @@ import numpy as np
 
 from starmap_ros.ros.dds_env import dds_environment
 from starmap_ros.runtime.package_files import DEFAULT_MODEL, find_package_file
-from starmap_ros.tools.node_driver import (
-    NodeDriver,
-    NodeProcess,
-    blob_image,
-    box_table,
-    set_stamp,
-    stop_quietly,
-    write_params_file,
-)
+from starmap_ros.tools.node_driver import NodeDriver, blob_image, box_table
+from starmap_ros.tools.node_process import NodeProcess, stop_quietly, write_params_file
 from starmap_ros.tools.soak_report import (
     RunRecord,
     SoakConfig,
@@ -88,11 +81,7 @@ def drive(config: SoakConfig, driver: NodeDriver, process: NodeProcess, progress
             record.rss.append((now - start, process.rss_kib()))
             next_sample += 0.5
         if now >= next_tick:
-            stamp = time.time_ns()
-            set_stamp(image_msg.header, stamp)
-            set_stamp(boxes_msg.header, stamp)
-            driver.publish(image_msg, boxes_msg)
-            record.sent.append(stamp)
+            record.sent.append(driver.publish(image_msg, boxes_msg, stamp_ns=time.time_ns()))
             next_tick += period
             if progress is not None:
                 progress.update(1)

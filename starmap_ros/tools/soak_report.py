@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from starmap_ros.core.tables import markdown_table
 from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS
 from starmap_ros.tools.node_driver import NodeDriver
 
@@ -181,13 +182,10 @@ def write_report(out: Path, config: SoakConfig, figures: dict, bounds: dict[str,
         "",
         f"Result: **{'PASS' if report['passed'] else 'FAIL'}**",
         "",
-        "| bound | limit | result |",
-        "| --- | --- | --- |",
-    ]
-    lines += [f"| {name} | {limits[name]} | {'pass' if ok else 'FAIL'} |" for name, ok in bounds.items()]
-    lines += ["", "| figure | value |", "| --- | --- |"]
-    lines += [f"| {key} | {_fmt(value)} |" for key, value in figures.items() if key != "model"]
-    lines += [
+        *markdown_table(["bound", "limit", "result"],
+                        [[name, limits[name], "pass" if ok else "FAIL"] for name, ok in bounds.items()]),
+        "",
+        *markdown_table(["figure", "value"], [[key, _fmt(value)] for key, value in figures.items() if key != "model"]),
         "",
         "Latency is answer arrival (~/poses) minus the image stamp, same host clock, frames sent after "
         f"the {config.warmup:g} s warm-up. lost_in_transport = frames sent that the node never received "

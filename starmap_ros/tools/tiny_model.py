@@ -10,7 +10,6 @@ model builders (``test/runtime/tiny_model.py``) use the same ``pooled_model`` / 
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -96,10 +95,5 @@ def save_model(model, path) -> Path:
 
 def write_tiny_model(path, input_size: int = 64, output_size: int = 16) -> Path:
     """Write the pooled model (dynamic batch) with ModelSpec metadata to ``path``; returns the path."""
-    spec = ModelSpec(
-        input_size=input_size,
-        output_size=output_size,
-        config_json=json.dumps({"preset": "soak-tiny"}),
-        templates_json=json.dumps(BOX_TEMPLATES),
-    )
+    spec = ModelSpec.for_model(input_size, output_size, config={"preset": "soak-tiny"}, templates=BOX_TEMPLATES)
     return save_model(pooled_model(input_size, output_size, metadata=spec.to_metadata()), path)

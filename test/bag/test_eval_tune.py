@@ -61,6 +61,11 @@ def test_eval_matches_a_direct_computation(data, tmp_path):
     for name in ("eval.md", "error_histogram.png", "per_category.png"):
         assert (tmp_path / "rep" / name).stat().st_size > 0
     assert "| box | 12 |" in (tmp_path / "rep" / "eval.md").read_text()
+    # One category: its mean over categories is that category's figure.
+    assert result["mean"]["acc_pi6"] == got["acc_pi6"] and result["mean"]["med_err_deg"] == got["med_err_deg"]
+    table = [line for line in (tmp_path / "rep" / "eval.md").read_text().splitlines() if line.startswith("| ")]
+    assert table[1] == "| --- " * 10 + "|" and {line.count("|") for line in table} == {11}
+    assert table[-1].startswith("| **mean of categories** |")
 
 
 def test_unmatched_ground_truth_counts_as_failures(data, tmp_path):
@@ -114,6 +119,8 @@ def test_sweep_reproduces_the_run_and_writes_a_usable_yaml(data, tmp_path):
     assert "# a comment that must survive" in (tmp_path / "tune" / "starmap_tuned.yaml").read_text()
     for name in ("tune.md", "tune.json", "tune_peak_threshold.png"):
         assert (tmp_path / "tune" / name).stat().st_size > 0
+    table = [line for line in (tmp_path / "tune" / "tune.md").read_text().splitlines() if line.startswith("| ")]
+    assert len(table) == 2 + len(result["rows"]) and table[0].startswith("| peak_threshold | acc_pi6 |")
     assert result["timing"]["crops"] == 12 and not result["cache_reused"] and cache.is_file()
     again = tune_bag(bag, bag, ["peak_threshold=0.05:0.45:0.1"], "acc_pi6", tmp_path / "tune2", params,
                      options, cache=cache, plots=False)

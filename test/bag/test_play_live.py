@@ -4,7 +4,6 @@ for byte (box-table detections: vision_msgs is not importable in rclpy here)."""
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -16,6 +15,8 @@ from rclpy.serialization import deserialize_message
 from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.run import RunOptions, run_bag
 from starmap_ros.ros.dds_env import dds_environment
+from starmap_ros.tools.node_driver import NodeDriver
+from starmap_ros.tools.node_process import NodeProcess, stop_quietly
 from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, tiny_model, write_bag
 
 DOMAIN_ID = 61
@@ -49,43 +50,10 @@ def _classes():
     return PoseArray, PointCloud2, PoseStamped
 
 
-class _Listener:
-    """Raw (serialised) subscriptions to the node's outputs in their own rclpy context."""
-
-    def __init__(self):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
-        self.node = rclpy.create_node("starmap_bag_test_listener", context=self.context)
-        self.received = {t: [] for t in OUTPUTS}
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        for topic, cls in zip(OUTPUTS, _classes()):
-            self.node.create_subscription(cls, topic, lambda data, t=topic: self.received[t].append(data),
-                                          qos, raw=True)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def spin_until(self, done, timeout: float) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
-            if done():
-                return True
-        return False
-
-    def close(self):
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
 @pytest.mark.slow
 def test_play_to_live_node_equals_offline_run(tmp_path, monkeypatch):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
     model = tiny_model(tmp_path)
     scenes = make_scenes(6, seed=21)
     bag = write_bag(tmp_path / "bag", scenes, detections="box_table")
@@ -98,17 +66,16 @@ def test_play_to_live_node_equals_offline_run(tmp_path, monkeypatch):
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
                 "FASTDDS_DEFAULT_PROFILES_FILE"):
-        monkeypatch.setenv(key, env[key])
-    listener = _Listener()
-    command = [sys.executable, "-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(params),
-               "-r", f"image:={IMAGE_TOPIC}", "-r", f"detections:={DETECTIONS_TOPIC}"]
-    node = subprocess.Popen(command, env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
-    play = None
+        monkeypatch.setenv(key, env[key])  # this process's participant uses the profile too
+    driver = NodeDriver(DOMAIN_ID, image_topic=IMAGE_TOPIC, detections_topic=DETECTIONS_TOPIC)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    received = {topic: driver.subscribe(cls, topic, qos, raw=True) for topic, cls in zip(OUTPUTS, _classes())}
+    remaps = ["-r", f"image:={IMAGE_TOPIC}", "-r", f"detections:={DETECTIONS_TOPIC}"]
+    node = NodeProcess(params, DOMAIN_ID, tmp_path / "node.log", remaps, cwd=REPO).start()
     try:
-        # the listener must be matched with the node's publishers before the first frame
-        assert listener.spin_until(lambda: listener.node.count_publishers(OUTPUTS[0]) > 0, 60), "node not up"
-        listener.spin_until(lambda: False, 1.0)
+        # the subscriptions must be matched with the node's publishers before the first frame
+        driver.wait_until(lambda: driver.node.count_publishers(OUTPUTS[0]) > 0, 60, "the node's ~/poses")
+        time.sleep(1.0)
         play = subprocess.run([sys.executable, "-m", "starmap_ros.bag", "play", str(bag), "--rate", "0.5",
                                "--topic", IMAGE_TOPIC, "--topic", DETECTIONS_TOPIC, "--wait-for", IMAGE_TOPIC,
                                "--wait-for", DETECTIONS_TOPIC, "--wait-timeout", "30"],
@@ -116,18 +83,17 @@ def test_play_to_live_node_equals_offline_run(tmp_path, monkeypatch):
         assert play.returncode == 0, play.stdout + play.stderr
         assert f"published {2 * len(scenes)} messages" in play.stdout
         counts = {t: len(v) for t, v in offline.items()}
-        listener.spin_until(lambda: all(len(listener.received[t]) >= counts[t] for t in OUTPUTS), 30)
-    finally:
-        node.send_signal(signal.SIGINT)
         try:
-            log, _ = node.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            node.kill()
-            log, _ = node.communicate()
-        listener.close()
+            driver.wait_until(lambda: all(len(received[t]) >= counts[t] for t in OUTPUTS), 30, "every output")
+        except TimeoutError:
+            pass  # the comparison below says what is missing
+    finally:
+        driver.close()
+        stop_quietly(node)
+    log = node.log_text()
     # compared as messages: rmw leaves CDR padding bytes undefined, so equal messages may differ in bytes
     for topic, cls in zip(OUTPUTS, _classes()):
-        live = [deserialize_message(raw, cls) for raw in listener.received[topic]]
+        live = [deserialize_message(raw, cls) for raw in received[topic].messages()]
         want = [deserialize_message(raw, cls) for raw in offline[topic]]
         assert live == want, f"{topic} differs; node log:\n{log}"
 
@@ -139,7 +105,12 @@ def test_play_helpers():
     with pytest.raises(ValueError, match="expected /recorded:=/published"):
         parse_remap(["/a=/b"])
     assert message_class("sensor_msgs/msg/Image").__name__ == "Image"
-    assert message_class("vision_msgs/msg/Detection2DArray") is None  # not installable here
+    try:  # no wheel exists; ``make vision-msgs`` builds the packaged definitions into the venv
+        import vision_msgs.msg  # noqa: F401
+    except ImportError:
+        assert message_class("vision_msgs/msg/Detection2DArray") is None
+    else:
+        assert message_class("vision_msgs/msg/Detection2DArray").__name__ == "Detection2DArray"
 
 
 def test_bag_tools_import_without_torch():

@@ -11,10 +11,11 @@ import pytest
 from starmap_ros.bag import messages
 from starmap_ros.bag.cli import main as cli_main
 from starmap_ros.bag.params import ParamsError
-from starmap_ros.bag.reader import BagReader
+from starmap_ros.bag.reader import BagError, BagReader
 from starmap_ros.bag.run import RunOptions, run_bag
 from starmap_ros.bag.writer import BagWriter
 from starmap_ros.core.boxes import Boxes
+from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS
 from starmap_ros.ros.result_messages import PinholeCamera, pose_array_message
 from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
 from starmap_ros.runtime.pipeline import StarMapPipeline
@@ -101,7 +102,8 @@ def test_out_of_order_and_unpaired_frames_are_counted(setup, tmp_path):
     order = [0, 1, 2, 1, 4]
     summary = _run(write_bag(tmp_path / "o", scenes, stamp_order=order), tmp_path / "ro", model)
     frames = summary["frames"]
-    assert frames["skipped"].get("out_of_order_stamp") == 1
+    assert frames["skipped"] == {"sync_image_stale": 1}  # the node's name for it
+    assert "at or before an already paired stamp" in frames["examples"]["sync_image_stale"]
     assert frames["accounted"] and frames["images"] == 5
     # whole-image mode pairs nothing and processes every image
     whole = _run(write_bag(tmp_path / "w", scenes), tmp_path / "rw", model, detections_topic="none")
@@ -133,11 +135,57 @@ def test_bad_images_empty_and_missing_detections_are_counted(setup, tmp_path):
     root, model, scenes = setup
     summary = _run(_bag_with_problems(tmp_path / "bad", scenes), tmp_path / "r", model)
     frames = summary["frames"]
-    assert frames["skipped"] == {"bad_image:encoding_16UC1": 1, "no_detections": 1, "unpaired": 1}
+    # image 3 waits for detections until image 4 pairs: then it can never match any more
+    assert frames["skipped"] == {"bad_image:encoding_16UC1": 1, "no_detections": 1, "sync_image_unmatched": 1}
     assert frames["processed"] == 2 and frames["accounted"]
     assert "16UC1" in frames["examples"]["bad_image:encoding_16UC1"]
     # as in the node, the empty frame still gets (empty) keypoints and poses
     assert summary["output"]["topics"]["/starmap_node/poses"] == 3
+
+
+def _bag_with_stamps(path, scenes, stamps, without_detections=()):
+    """Image i and its detections carry header stamp ``stamps[i]``; bag times run on regularly."""
+    ts = vision_msgs_typestore()
+    with BagWriter(path, ts, "mcap") as writer:
+        writer.add_topic(IMAGE_TOPIC, "sensor_msgs/msg/Image")
+        writer.add_topic(DETECTIONS_TOPIC, "vision_msgs/msg/Detection2DArray")
+        for i, (scene, stamp) in enumerate(zip(scenes, stamps)):
+            hdr = messages.header(ts, stamp)
+            writer.write(IMAGE_TOPIC, scene.stamp_ns, messages.image(ts, scene.image, hdr))
+            if i not in without_detections:
+                writer.write(DETECTIONS_TOPIC, scene.stamp_ns + 1,
+                             messages.detection_array(ts, hdr, scene.boxes, scene.class_ids))
+    return path
+
+
+def test_zero_future_and_jumping_stamps_are_gated_as_in_the_node(setup, tmp_path):
+    root, model, _ = setup
+    scenes = make_scenes(8, seed=4)
+    stamps = [s.stamp_ns for s in scenes]
+    stamps[1] += 3600 * 10**9  # an hour ahead of its bag time: a broken clock
+    stamps[2] = 0  # a driver that does not stamp
+    for i in (5, 6, 7):  # the publisher restarted: stamps a minute back
+        stamps[i] -= 60 * 10**9
+    # image 4 has no detections: it is still queued when the jump restarts the pairing
+    summary = _run(_bag_with_stamps(tmp_path / "in", scenes, stamps, without_detections={4}), tmp_path / "r",
+                   model)
+    frames = summary["frames"]
+    assert frames["skipped"] == {"image_future_stamp": 1, "image_zero_stamp": 1, "sync_image_reset": 1}
+    assert set(frames["skipped"]) <= set(IMAGE_DROP_REASONS)  # the names of the node's /diagnostics
+    assert frames["processed"] == 5 and frames["accounted"]  # 0, 3 and the three after the jump
+    gate = frames["gate"]
+    assert (gate["detections_future_stamp"], gate["detections_zero_stamp"], gate["stamp_jumps"]) == (1, 1, 1)
+    assert "header stamp is 0" in frames["examples"]["image_zero_stamp"]
+    assert "ahead of the bag's receive time" in frames["examples"]["image_future_stamp"]
+    assert "stamps jumped back by 59.8 s" in frames["examples"]["stamp_jump"]  # from image 3, the last paired
+    assert [r["frame"] for r in _records(tmp_path / "r")][::2] == [0, 3, 5, 6, 7]
+
+
+def test_images_left_waiting_at_the_end_are_counted_pending(setup, tmp_path):
+    root, model, scenes = setup
+    bag = _bag_with_stamps(tmp_path / "in", scenes, [s.stamp_ns for s in scenes], without_detections={4})
+    frames = _run(bag, tmp_path / "r", model)["frames"]
+    assert frames["skipped"] == {"sync_image_pending": 1} and frames["processed"] == 4 and frames["accounted"]
 
 
 def test_truncated_bag_is_a_clear_error(setup, tmp_path, capsys):
@@ -150,13 +198,31 @@ def test_truncated_bag_is_a_clear_error(setup, tmp_path, capsys):
     assert "truncated or damaged" in capsys.readouterr().err
 
 
+def _damage_part_way(db) -> None:
+    """Zero 1 % of a .db3 where the file still opens but reading stops part-way (which 1 % that is depends on
+    the page layout of the written messages, so the first fitting place from 30 % on is taken)."""
+    original = db.read_bytes()
+    for start in range(30, 90, 5):
+        data = bytearray(original)
+        a, b = len(data) * start // 100, len(data) * (start + 1) // 100
+        data[a:b] = bytes(b - a)
+        db.write_bytes(bytes(data))
+        try:
+            with BagReader(db) as reader:
+                read = sum(1 for _ in reader.messages([IMAGE_TOPIC]))
+        except BagError as error:
+            if "failed after" in str(error):
+                return
+            continue
+        assert read == 12, f"zeroed bytes at {start} % gave {read} images and no error"
+    raise AssertionError(f"no place in {db} that opens but fails part-way")
+
+
 def test_bag_damaged_part_way_errors_or_runs_up_to_the_damage(setup, tmp_path):
     root, model, scenes = setup
     bag = write_bag(tmp_path / "in", make_scenes(12, seed=5), storage="sqlite3")
     db = next(bag.glob("*.db3"))
-    data = bytearray(db.read_bytes())
-    data[int(len(data) * 0.30):int(len(data) * 0.31)] = bytes(int(len(data) * 0.31) - int(len(data) * 0.30))
-    db.write_bytes(bytes(data))
+    _damage_part_way(db)
     assert cli_main(["run", str(db), "--out", str(tmp_path / "r1"), "--model", str(model), "--quiet"]) == 2
     assert not (tmp_path / "r1").exists()
     summary = _run(db, tmp_path / "r2", model, allow_truncated=True)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from starmap_ros.core.metrics import pck_learned, pck_oracle, pck_table, rotation_metrics
+from starmap_ros.core.metrics import category_mean, pck_learned, pck_oracle, pck_table, rotation_metrics
 
 
 def test_rotation_metrics_with_failures():
@@ -52,3 +52,20 @@ def test_pck_threshold_is_strict_and_bad_box():
 def test_pck_table_mean():
     t = pck_table({"car": (3, 4), "chair": (1, 2), "empty": (0, 0)})
     assert t["car"] == 0.75 and np.isnan(t["empty"]) and t["mean"] == pytest.approx(0.625)
+
+
+def test_category_mean_is_unweighted_and_skips_missing_figures():
+    per_category = {
+        "car": {"acc_pi6": 0.5, "med_err_deg": 10.0, "n": 100},
+        "chair": {"acc_pi6": 1.0, "med_err_deg": float("nan"), "n": 1},
+        "sofa": {"acc_pi6": 0.0, "med_err_deg": 30.0, "n": 3},
+    }
+    mean = category_mean(per_category, ("acc_pi6", "med_err_deg"))
+    # (0.5 + 1.0 + 0.0) / 3 regardless of the object counts; chair has no MedErr: (10 + 30) / 2.
+    assert mean == {"acc_pi6": pytest.approx(0.5), "med_err_deg": pytest.approx(20.0)}
+
+
+def test_category_mean_without_any_finite_value_is_nan():
+    mean = category_mean({"car": {"pck": None}, "bus": {"pck": float("inf")}}, ("pck",))
+    assert np.isnan(mean["pck"])
+    assert np.isnan(category_mean({}, ("pck",))["pck"])

@@ -18,7 +18,8 @@ from onnx import TensorProto, helper, numpy_helper
 
 from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE
 from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
-from starmap_ros.tools.node_driver import NodeDriver, NodeProcess, blob_image, box_table, set_stamp
+from starmap_ros.tools.node_driver import NodeDriver, blob_image, box_table, set_stamp, stamped_box_table, stamped_image
+from starmap_ros.tools.node_process import NodeProcess, stop_quietly, write_params_file
 from starmap_ros.tools.tiny_model import BOX_TEMPLATES, MIX_WEIGHTS
 
 S, G = 64, 16
@@ -115,10 +116,7 @@ def two_input_model(path) -> Path:
 # --- messages ----------------------------------------------------------------------------------------------
 def image_message(image: np.ndarray, stamp_ns: int, encoding: str = "rgb8", **fields):
     """An rclpy sensor_msgs/Image of ``image`` with ``fields`` overriding height/width/step/... afterwards."""
-    from starmap_ros.ros.image_codec import array_to_image
-
-    msg = array_to_image(image, encoding)
-    set_stamp(msg.header, stamp_ns)
+    msg = stamped_image(image, stamp_ns, encoding)
     for name, value in fields.items():
         setattr(msg, name, value)
     return msg
@@ -134,13 +132,7 @@ def raw_image(stamp_ns: int, height: int, width: int, encoding: str, step: int, 
 
 
 def table_message(table: np.ndarray, stamp_ns: int):
-    from std_msgs.msg import Header
-
-    from starmap_ros.ros.pointcloud import structured_to_pointcloud2
-
-    header = Header(frame_id="camera_optical_frame")
-    set_stamp(header, stamp_ns)
-    return structured_to_pointcloud2(table, header)
+    return stamped_box_table(table, stamp_ns)
 
 
 def boxes_message(boxes, stamp_ns: int, scores=None):
@@ -284,8 +276,6 @@ class DdsSession:
 
     def close(self) -> tuple[int | None, str]:
         """Close the driver and stop the node with SIGINT; returns (exit status, node log)."""
-        from starmap_ros.tools.node_driver import stop_quietly
-
         if self.driver is not None:
             self.driver.close()
             self.driver = None
@@ -295,8 +285,6 @@ class DdsSession:
 def open_session(folder: Path, domain_id: int, model_path, **parameters) -> DdsSession:
     """Start a node process (box-table detections, one thread, diagnostics every 0.5 s, exact pairing, plus
     ``parameters``) and a driver; returns once the node has answered a first good frame."""
-    from starmap_ros.tools.node_driver import write_params_file
-
     values = {
         "model_path": str(model_path),
         "detections_type": "box_table",

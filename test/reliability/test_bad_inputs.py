@@ -353,7 +353,7 @@ def test_images_without_detections_overflow_counted_and_warned(node):
     after = node.feed_good()  # its image overflows one more; the 9 older ones left can no longer match
     assert drop_delta(before, after, "sync_image_overflow") == 6
     assert drop_delta(before, after, "sync_image_unmatched") == 9  # 16 images = 1 frame + 6 + 9
-    assert node.node._sync.pending() == (0, 0)
+    assert node.node._gate.pending() == (0, 0)
 
 
 def test_detections_without_images_overflow_counted(node):
@@ -366,7 +366,7 @@ def test_detections_without_images_overflow_counted(node):
     after = node.feed_good()  # its detections overflow one more, the 9 older ones are unmatched
     assert drop_delta(before, after, "sync_detections_overflow") == 5
     assert drop_delta(before, after, "sync_detections_unmatched") == 9  # 15 sets = 1 matched + 5 + 9
-    assert node.node._sync.pending() == (0, 0)
+    assert node.node._gate.pending() == (0, 0)
 
 
 # --- the model ---------------------------------------------------------------------------------------------

@@ -5,6 +5,12 @@ derandomised so CI is reproducible; STARMAP_FUZZ_EXAMPLES overrides the count) a
 ``@pytest.mark.long`` with "starmap-long" (5000 random examples each; ``make test-long``). The property is
 always the same: the function returns a well-formed result or raises one of its documented error types
 (ImageConversionError, PointCloudError, ValueError), never anything else.
+
+A converter that always raised would pass that property, so each converter's strategy mixes arbitrary inputs
+with valid ones built independently of the converter (pixel bytes laid out by hand, clouds packed with numpy's
+own struct layout, settings inside the declared ranges): a valid input must convert, to the values it was built
+from, and ``fuzz_pair`` also checks that at least ``min_converted`` of all generated inputs converted. The
+``test_fuzz_fails_when_*`` tests show it: with the converter patched to always raise, the property fails.
 """
 
 from __future__ import annotations
@@ -44,14 +50,27 @@ settings.register_profile("starmap-ci", max_examples=CI_EXAMPLES, derandomize=Tr
 settings.register_profile("starmap-long", max_examples=LONG_EXAMPLES, **_COMMON)
 
 
-def fuzz_pair(strategy, check):
-    """(CI test, long test) running ``check`` on examples of ``strategy`` under the two profiles."""
+def fuzz_pair(strategy, check, min_converted: float | None = None):
+    """(CI test, long test) running ``check`` on examples of ``strategy`` under the two profiles.
+
+    ``check`` returns True when the input converted and False when it was rejected with a documented error;
+    with ``min_converted`` the run fails unless at least that share of the generated inputs converted."""
 
     def build(profile: str):
-        @settings(settings.get_profile(profile))
-        @given(strategy)
-        def test(example):
-            check(example)
+        def test():
+            outcomes = []
+
+            @settings(settings.get_profile(profile))
+            @given(strategy)
+            def prop(example):
+                outcomes.append(check(example))
+
+            prop()
+            if min_converted is not None:
+                share = sum(bool(o) for o in outcomes) / max(len(outcomes), 1)
+                assert share >= min_converted, (
+                    f"only {share:.0%} of {len(outcomes)} generated inputs converted (at least "
+                    f"{min_converted:.0%} expected): the converter rejects valid input")
 
         return test
 
@@ -103,15 +122,49 @@ def image_messages(draw):
     )
 
 
-def check_image_message(msg) -> None:
+#: where R, G, B (and A) sit in a pixel of each supported encoding, written out by hand ("L": one grey value)
+PIXEL_LAYOUT = {"rgb8": "RGB", "bgr8": "BGR", "rgba8": "RGBA", "bgra8": "BGRA", "mono8": "L"}
+
+
+@st.composite
+def valid_image_messages(draw):
+    """(message, the RGB array it must convert to): pixels laid out per PIXEL_LAYOUT, rows padded to step."""
+    encoding = draw(st.sampled_from(sorted(PIXEL_LAYOUT)))
+    height, width, pad = draw(st.integers(1, 6)), draw(st.integers(1, 6)), draw(st.integers(0, 5))
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    planes = {c: rng.integers(0, 256, (height, width), dtype=np.uint8) for c in "RGBAL"}
+    pixels = np.stack([planes[c] for c in PIXEL_LAYOUT[encoding]], axis=2)
+    rows = pixels.reshape(height, -1)
+    step = rows.shape[1] + pad
+    padded = np.concatenate([rows, np.full((height, pad), 7, np.uint8)], axis=1)
+    expected = np.stack([planes["L"]] * 3 if encoding == "mono8" else [planes[c] for c in "RGB"], axis=2)
+    written = draw(st.sampled_from([encoding, encoding.upper(), f" {encoding} "]))
+    data = draw(st.sampled_from([padded.tobytes(), padded.reshape(-1), list(padded.reshape(-1))]))
+    msg = SimpleNamespace(height=height, width=width, encoding=written, step=step,
+                          is_bigendian=draw(st.integers(0, 1)), data=data)
+    return msg, expected
+
+
+def check_image_message(example) -> bool:
+    msg, expected = example
+    if expected is not None:  # valid: must convert, to the pixels it was built from
+        np.testing.assert_array_equal(image_to_array(msg), expected)
+        return True
     try:
         rgb = image_to_array(msg)
     except ImageConversionError:
-        return
+        return False
     assert rgb.dtype == np.uint8 and rgb.shape == (msg.height, msg.width, 3)
+    return True
 
 
-test_image_message_fuzz, test_image_message_fuzz_long = fuzz_pair(image_messages(), check_image_message)
+def _with_nothing_expected(strategy):
+    return strategy.map(lambda example: (example, None))
+
+
+test_image_message_fuzz, test_image_message_fuzz_long = fuzz_pair(
+    st.one_of(valid_image_messages(), _with_nothing_expected(image_messages())), check_image_message, 0.15
+)
 
 
 @st.composite
@@ -121,21 +174,33 @@ def arrays_and_encodings(draw):
     seed = draw(st.integers(0, 2**16))
     dtype = draw(st.sampled_from([np.uint8, np.uint8, np.uint16, np.float32]))
     array = np.random.default_rng(seed).integers(0, 255, shape).astype(dtype)
-    return encoding, array if draw(st.booleans()) else array.T
+    return encoding, array if draw(st.booleans()) else array.T, False
 
 
-def check_array_round_trip(example) -> None:
-    encoding, array = example
+@st.composite
+def valid_arrays_and_encodings(draw):
+    """(encoding, a uint8 array of that encoding's channel count, True): these must convert."""
+    encoding = draw(st.sampled_from(sorted(PIXEL_LAYOUT)))
+    channels = len(PIXEL_LAYOUT[encoding])
+    shape = (draw(st.integers(1, 6)), draw(st.integers(1, 6)))
+    shape += () if channels == 1 and draw(st.booleans()) else (channels,)
+    return encoding, np.random.default_rng(draw(st.integers(0, 2**16))).integers(0, 256, shape, np.uint8), True
+
+
+def check_array_round_trip(example) -> bool:
+    encoding, array, valid = example
     try:
         msg = array_to_image(array, encoding)
     except ImageConversionError:
-        return
+        assert not valid, f"a valid {array.shape} {encoding} array was rejected"
+        return False
     expected = array if array.ndim == 3 else array[:, :, None]
     np.testing.assert_array_equal(raw_image_view(msg), expected)
+    return True
 
 
 test_array_to_image_fuzz, test_array_to_image_fuzz_long = fuzz_pair(
-    arrays_and_encodings(), check_array_round_trip
+    st.one_of(valid_arrays_and_encodings(), arrays_and_encodings()), check_array_round_trip, 0.15
 )
 
 
@@ -154,18 +219,37 @@ def compressed_messages(draw):
         data = data[:cut] if draw(st.booleans()) else data
     else:
         data = draw(st.binary(max_size=200))
-    return SimpleNamespace(format=fmt, data=data)
+    return SimpleNamespace(format=fmt, data=data), None
 
 
-def check_compressed(msg) -> None:
+@st.composite
+def valid_compressed_messages(draw):
+    """(a PNG CompressedImage, the RGB array it holds): cv2 encodes BGR, so the RGB array goes in reversed."""
+    import cv2
+
+    rgb = np.random.default_rng(draw(st.integers(0, 2**16))).integers(
+        0, 256, (draw(st.integers(1, 8)), draw(st.integers(1, 8)), 3), dtype=np.uint8)
+    data = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]))[1].tobytes()
+    fmt = draw(st.sampled_from(["png", "PNG", "rgb8; png compressed bgr8", ""]))
+    return SimpleNamespace(format=fmt, data=data), rgb
+
+
+def check_compressed(example) -> bool:
+    msg, expected = example
+    if expected is not None:
+        np.testing.assert_array_equal(compressed_image_to_array(msg), expected)
+        return True
     try:
         rgb = compressed_image_to_array(msg)
     except ImageConversionError:
-        return
+        return False
     assert rgb.dtype == np.uint8 and rgb.ndim == 3 and rgb.shape[2] == 3
+    return True
 
 
-test_compressed_fuzz, test_compressed_fuzz_long = fuzz_pair(compressed_messages(), check_compressed)
+test_compressed_fuzz, test_compressed_fuzz_long = fuzz_pair(
+    st.one_of(valid_compressed_messages(), compressed_messages()), check_compressed, 0.15
+)
 
 
 # --- sensor_msgs/PointCloud2 --------------------------------------------------------------------------------
@@ -197,26 +281,74 @@ def pointcloud_messages(draw):
     )
 
 
-def check_pointcloud(msg) -> None:
+#: PointCloud2 datatype codes (sensor_msgs/PointField constants INT8 = 1 ... FLOAT64 = 8), written out by hand
+POINT_FIELD_CODES = {"i1": 1, "u1": 2, "i2": 3, "u2": 4, "i4": 5, "u4": 6, "f4": 7, "f8": 8}
+
+
+@st.composite
+def valid_clouds(draw, names=None):
+    """(a PointCloud2 with 1 x N points, the structured array it holds): numpy lays out each point (fields at
+    increasing offsets with a gap after each, plus padding) and the message's fields describe that layout."""
+    names = names or draw(st.lists(st.sampled_from("abcdefgh"), min_size=1, max_size=5, unique=True))
+    kinds = [draw(st.sampled_from(sorted(POINT_FIELD_CODES))) for _ in names]
+    offsets, offset = [], 0
+    for kind in kinds:
+        offsets.append(offset)
+        offset += np.dtype(kind).itemsize + draw(st.integers(0, 3))
+    dtype = np.dtype({"names": list(names), "formats": ["<" + k for k in kinds], "offsets": offsets,
+                      "itemsize": offset + draw(st.integers(0, 4))})
+    count = draw(st.integers(1, 5))
+    raw = np.random.default_rng(draw(st.integers(0, 2**16))).integers(0, 256, count * dtype.itemsize, np.uint8)
+    points = raw.view(dtype)
+    fields = [SimpleNamespace(name=n, offset=o, datatype=POINT_FIELD_CODES[k], count=1)
+              for n, o, k in zip(names, offsets, kinds)]
+    msg = SimpleNamespace(height=1, width=count, fields=fields, point_step=dtype.itemsize,
+                          row_step=count * dtype.itemsize, is_bigendian=False, is_dense=True, data=raw.tobytes())
+    return msg, points
+
+
+def check_pointcloud(example) -> bool:
+    msg, expected = example
+    if expected is not None:
+        points = pointcloud2_to_structured(msg)
+        assert points.dtype.names == expected.dtype.names
+        for name in expected.dtype.names:
+            np.testing.assert_array_equal(points[name], expected[name])
+        return True
     try:
         points = pointcloud2_to_structured(msg)
     except PointCloudError:
-        return
+        return False
     assert points.size == max(msg.height, 0) * max(msg.width, 0) or msg.height * msg.width == 0
+    return True
 
 
-test_pointcloud_fuzz, test_pointcloud_fuzz_long = fuzz_pair(pointcloud_messages(), check_pointcloud)
+ARBITRARY_CLOUDS = pointcloud_messages().map(lambda msg: (msg, None))
+test_pointcloud_fuzz, test_pointcloud_fuzz_long = fuzz_pair(
+    st.one_of(valid_clouds(), ARBITRARY_CLOUDS), check_pointcloud, 0.15
+)
 
 
-def check_box_table(msg) -> None:
-    try:
+def check_box_table(example) -> bool:
+    msg, table = example
+    if table is not None:  # a valid box table: its corners, scores and class ids come back
         boxes = boxes_from_box_table(msg)
-    except (PointCloudError, ValueError):
-        return
+        corners = np.stack([table[k].astype(np.float64) for k in ("x_min", "y_min", "x_max", "y_max")], axis=1)
+        np.testing.assert_array_equal(boxes.xyxy, corners)
+        assert boxes.class_ids == tuple(str(int(c)) for c in table["class_id"])
+    else:
+        try:
+            boxes = boxes_from_box_table(msg)
+        except (PointCloudError, ValueError):
+            return False
     _check_validated(boxes, (48, 64), 0.0, None)
+    return True
 
 
-test_box_table_fuzz, test_box_table_fuzz_long = fuzz_pair(pointcloud_messages(), check_box_table)
+test_box_table_fuzz, test_box_table_fuzz_long = fuzz_pair(
+    st.one_of(valid_clouds(("x_min", "y_min", "x_max", "y_max", "score", "class_id")), ARBITRARY_CLOUDS),
+    check_box_table, 0.15,
+)
 
 
 @st.composite
@@ -366,17 +498,38 @@ def settings_changes(draw):
     return {draw(st.sampled_from(names)): draw(VALUES) for _ in range(draw(st.integers(1, 4)))}
 
 
-def check_settings(changes) -> None:
+@st.composite
+def valid_settings_changes(draw):
+    """Changes that keep every value inside its declared range or choices (and of the declared type)."""
+    bounded = [p for p in PARAMETERS if p.limits is not None or p.choices is not None]
+    changes = {}
+    for spec in draw(st.lists(st.sampled_from(bounded), min_size=1, max_size=4, unique_by=lambda p: p.name)):
+        if spec.choices is not None:
+            changes[spec.name] = draw(st.sampled_from(spec.choices))
+        elif isinstance(spec.default, float):
+            changes[spec.name] = draw(st.floats(*map(float, spec.limits)))
+        else:
+            changes[spec.name] = draw(st.integers(*spec.limits))
+    return changes, True
+
+
+def check_settings(example) -> bool:
+    changes, valid = example
     values = {p.name: p.default for p in PARAMETERS}
     values.update(changes)
     try:
         settings_ = NodeSettings.from_values(values)
-    except ValueError:
-        return
+    except ValueError as error:
+        assert not valid, f"valid changes {changes} rejected: {error}"
+        return False
     settings_.decode_config()
+    assert all(getattr(settings_, name) == value for name, value in changes.items())
+    return True
 
 
-test_settings_fuzz, test_settings_fuzz_long = fuzz_pair(settings_changes(), check_settings)
+test_settings_fuzz, test_settings_fuzz_long = fuzz_pair(
+    st.one_of(valid_settings_changes(), settings_changes().map(lambda c: (c, False))), check_settings, 0.15
+)
 
 
 # --- the pipeline -------------------------------------------------------------------------------------------
@@ -442,3 +595,38 @@ def check_pipeline(frame) -> None:
 
 
 test_pipeline_fuzz, test_pipeline_fuzz_long = fuzz_pair(pipeline_frames(), check_pipeline)
+
+
+# --- the properties fail for a converter that always raises -------------------------------------------------
+def _always(error):
+    def convert(*args, **kwargs):
+        raise error("patched to reject everything")
+
+    return convert
+
+
+class _RejectingSettings:
+    from_values = staticmethod(_always(ValueError))
+
+
+@pytest.mark.parametrize("name, replacement, prop, error", [
+    ("image_to_array", _always(ImageConversionError), test_image_message_fuzz, ImageConversionError),
+    ("array_to_image", _always(ImageConversionError), test_array_to_image_fuzz, AssertionError),
+    ("compressed_image_to_array", _always(ImageConversionError), test_compressed_fuzz, ImageConversionError),
+    ("pointcloud2_to_structured", _always(PointCloudError), test_pointcloud_fuzz, PointCloudError),
+    ("boxes_from_box_table", _always(PointCloudError), test_box_table_fuzz, PointCloudError),
+    ("NodeSettings", _RejectingSettings, test_settings_fuzz, AssertionError),
+])
+def test_fuzz_fails_when_a_converter_always_raises(monkeypatch, name, replacement, prop, error):
+    import sys
+
+    monkeypatch.setattr(sys.modules[__name__], name, replacement)
+    with pytest.raises(error):
+        prop()
+
+
+def test_fuzz_fails_when_too_few_inputs_convert(monkeypatch):
+    """The share check alone: arbitrary inputs only (no valid branch), which mostly do not convert."""
+    ci, _ = fuzz_pair(_with_nothing_expected(image_messages()), check_image_message, 0.25)
+    with pytest.raises(AssertionError, match="generated inputs converted"):
+        ci()

@@ -215,7 +215,7 @@ def _sockets_by_table(pid: int) -> dict[str, int]:
 
 @pytest.mark.slow
 def test_the_node_has_no_tcp_sockets_only_dds_udp(tmp_path):
-    from starmap_ros.tools.node_driver import NodeProcess, write_params_file
+    from starmap_ros.tools.node_process import NodeProcess, write_params_file
     from starmap_ros.tools.tiny_model import write_tiny_model
 
     params = write_params_file(

@@ -142,7 +142,7 @@ def test_validate_reports_each_reason():
         "outside_image", "too_small", "too_small", "non_finite")
     assert idx.tolist() == [0]
     assert dropped == {"non_finite": 3, "non_positive_size": 2, "outside_image": 2, "too_small": 2,
-                       "over_max_detections": 0}
+                       "duplicate_id": 0, "over_max_detections": 0}
     assert set(dropped) == set(DROP_REASONS)
     np.testing.assert_allclose(kept.xyxy, [[10, 10, 50, 50]])
 
@@ -190,3 +190,45 @@ def test_empty_input_and_bad_limits():
         validate_boxes(Boxes.empty(), (10, 10), min_size=-1)
     with pytest.raises(ValueError, match="max_detections"):
         validate_boxes(Boxes.empty(), (10, 10), max_detections=0)
+
+
+def test_detection_ids_are_read_kept_by_subset_and_default_to_empty():
+    msg = make_detection2d_array([[0, 0, 10, 10], [5, 5, 20, 20], [1, 1, 4, 4]])
+    for detection, detection_id in zip(msg.detections, ("track-7", "", "b")):
+        detection.id = detection_id
+    boxes = boxes_from_detection2d_array(cdr_round_trip(msg, DETECTION2D_ARRAY))
+    assert boxes.ids == ("track-7", "", "b")
+    assert boxes.subset([2, 0]).ids == ("b", "track-7")
+    assert Boxes([[0, 0, 1, 1], [0, 0, 2, 2]], [1, 1], ["a", "b"]).ids == ("", "")
+    assert Boxes.whole_image((4, 4)).ids == ("",) and Boxes.empty().ids == ()
+    table = structured_to_pointcloud2(box_table([(1, 2, 11, 22, 0.5, 3)]), RclpyHeader())
+    assert boxes_from_box_table(table).ids == ("",)
+    with pytest.raises(ValueError, match="ids"):
+        Boxes([[0, 0, 1, 1]], [0.5], ["a"], ["x", "y"])
+
+
+def test_duplicate_id_drops_the_later_boxes_and_comes_before_the_limit():
+    xyxy = [[0, 0, 10, 10], [1, 1, 11, 11], [2, 2, 12, 12], [3, 3, 13, 13], [4, 4, 14, 14],
+            [math.nan, 0, 5, 5], [5, 5, 15, 15]]
+    ids = ["a", "b", "a", "", "", "c", "c"]
+    boxes = Boxes(xyxy, [0.5, 0.6, 0.9, 0.7, 0.8, 0.9, 0.4], [str(i) for i in range(7)], ids)
+    # "a" repeats (box 2, although its score is higher); empty ids never clash; box 5 breaks a per-box
+    # rule first, so box 6 is the first usable "c" and keeps it
+    assert box_drop_reasons(boxes, (40, 40)) == (None, None, "duplicate_id", None, None, "non_finite", None)
+    kept, idx, dropped = validate_boxes(boxes, (40, 40), max_detections=4)
+    # the duplicate does not use up the limit: 5 usable boxes, the lowest score (box 6, 0.4) is cut
+    assert idx.tolist() == [0, 1, 3, 4]
+    assert kept.ids == ("a", "b", "", "")
+    assert dropped["duplicate_id"] == 1 and dropped["non_finite"] == 1 and dropped["over_max_detections"] == 1
+    assert list(DROP_REASONS).index("duplicate_id") == list(DROP_REASONS).index("too_small") + 1
+
+
+def test_detection2d_array_with_nan_or_negative_sizes_ends_as_named_drops():
+    msg = make_detection2d_array([[10, 10, 30, 30], [10, 10, 30, 30], [10, 10, 30, 30], [10, 10, 30, 30]])
+    msg.detections[0].bbox.size_x = math.nan
+    msg.detections[1].bbox.size_y = -4.0
+    msg.detections[2].bbox.size_x = 0.0
+    boxes = boxes_from_detection2d_array(cdr_round_trip(msg, DETECTION2D_ARRAY))
+    assert box_drop_reasons(boxes, (40, 40)) == ("non_finite", "non_positive_size", "non_positive_size", None)
+    _, idx, dropped = validate_boxes(boxes, (40, 40))
+    assert idx.tolist() == [3] and dropped["non_finite"] == 1 and dropped["non_positive_size"] == 2

@@ -10,9 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,14 +18,14 @@ import pytest
 import yaml
 
 from starmap_ros.core.boxes import Boxes
-from starmap_ros.core.geometry import view_to_optical
-from starmap_ros.ros.dds_env import dds_environment
 from starmap_ros.ros.parameters import PARAMETER_NAMES
 from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE, pointcloud2_to_structured
 from starmap_ros.ros.result_messages import PinholeCamera, keypoint_table, object_position
 from starmap_ros.runtime.model_spec import IMAGENET_STD
 from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
 from starmap_ros.runtime.session import StarMapSession
+from starmap_ros.tools.node_driver import NodeDriver
+from starmap_ros.tools.node_process import LoggedProcess, NodeProcess, ros_process, stop_quietly
 from test.runtime.tiny_model import build_tiny_model
 
 REPO = Path(__file__).resolve().parents[2]
@@ -116,22 +113,13 @@ def _image_type():
 # ---------------------------------------------------------------------------------------------------------
 
 
-def _start(args: list[str], log: Path) -> subprocess.Popen:
-    handle = open(log, "w")
-    return subprocess.Popen([sys.executable, *args], cwd=REPO, env=dds_environment(DOMAIN_ID),
-                            stdout=handle, stderr=subprocess.STDOUT)
+def _node(tmp_path: Path, ros_args: list[str], log: str = "node.log", params: Path | None = None) -> NodeProcess:
+    return NodeProcess(params, DOMAIN_ID, tmp_path / log, ros_args, cwd=REPO).start()
 
 
-def _stop(process: subprocess.Popen, sig=signal.SIGINT, timeout: float = 15.0) -> int | None:
-    if process.poll() is None:
-        process.send_signal(sig)
-        try:
-            process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-            return None
-    return process.returncode
+def _publisher(tmp_path: Path, *args: str) -> LoggedProcess:
+    return ros_process("test.ros.test_node_dds", DOMAIN_ID, tmp_path / "publisher.log", ["publish", *args],
+                       cwd=REPO).start()
 
 
 def _params_file(tmp_path: Path, model: Path) -> Path:
@@ -143,140 +131,87 @@ def _params_file(tmp_path: Path, model: Path) -> Path:
     return path
 
 
-class Listener:
-    """The test process's subscriber to the node's outputs, keyed by stamp (ns)."""
+class Outputs:
+    """The node's outputs as this test's NodeDriver receives them (keyed by header stamp, ns)."""
 
-    def __init__(self):
-        import rclpy
-        import rclpy.executors
-        from diagnostic_msgs.msg import DiagnosticArray
+    def __init__(self, driver: NodeDriver):
         from geometry_msgs.msg import PoseArray, PoseStamped
-        from rcl_interfaces.srv import ListParameters, SetParameters
+        from rclpy.qos import QoSProfile
         from sensor_msgs.msg import Image, PointCloud2
         from visualization_msgs.msg import MarkerArray
 
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
-        self.node = rclpy.create_node("dds_test_listener", context=self.context)
-        self.executor = rclpy.executors.SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.keypoints, self.poses, self.pose, self.diagnostics = {}, {}, {}, []
-        node = self.node
-        node.create_subscription(PointCloud2, "/starmap_node/keypoints", self._keyed(self.keypoints), 10)
-        node.create_subscription(PoseArray, "/starmap_node/poses", self._keyed(self.poses), 10)
-        node.create_subscription(PoseStamped, "/starmap_node/pose", self._on_pose, 50)
-        node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
-        self.markers, self.debug_images = [], []
-        node.create_subscription(MarkerArray, "/starmap_node/markers", self.markers.append, 10)
-        node.create_subscription(Image, "/starmap_node/debug_image", self.debug_images.append, 2)
-        self.set_client = node.create_client(SetParameters, "/starmap_node/set_parameters")
-        self.list_client = node.create_client(ListParameters, "/starmap_node/list_parameters")
+        self.driver = driver
+        self.keypoints = driver.subscribe(PointCloud2, "/starmap_node/keypoints")
+        self.poses = driver.subscribe(PoseArray, "/starmap_node/poses")
+        self.pose = driver.subscribe(PoseStamped, "/starmap_node/pose", QoSProfile(depth=50))
+        self.markers = driver.subscribe(MarkerArray, "/starmap_node/markers")
+        self.debug_images = driver.subscribe(Image, "/starmap_node/debug_image", QoSProfile(depth=2))
 
-    @staticmethod
-    def _stamp(msg) -> int:
-        return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-
-    def _keyed(self, store):
-        return lambda msg: store.__setitem__(self._stamp(msg), msg)
-
-    def _on_pose(self, msg) -> None:
-        self.pose.setdefault(self._stamp(msg), []).append(msg)
-
-    def spin_until(self, condition, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
-            result = condition()
-            if result:
-                return result
-        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-
-    def call(self, client, request, timeout: float = 10.0):
-        assert client.wait_for_service(timeout_sec=timeout), f"service {client.srv_name} not available"
-        future = client.call_async(request)
-        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
-        assert future.done(), f"no answer from {client.srv_name}"
-        return future.result()
-
-    def set_parameter(self, name: str, value):
-        from rcl_interfaces.srv import SetParameters
-        from rclpy.parameter import Parameter
-
-        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-        return self.call(self.set_client, request).results[0]
+    def frame(self, stamp: int):
+        """(keypoints PointCloud2, PoseArray, [PoseStamped]) of one stamp."""
+        return (self.keypoints.by_stamp()[stamp][-1], self.poses.by_stamp()[stamp][-1],
+                self.pose.by_stamp().get(stamp, []))
 
     def complete_frame(self, after_ns: int = 0):
         """The newest stamp > after_ns with keypoints, poses and as many PoseStamped as estimates."""
-        for stamp in sorted(self.keypoints, reverse=True):
-            if stamp <= after_ns or stamp not in self.poses:
+        keypoints, poses, pose = self.keypoints.by_stamp(), self.poses.by_stamp(), self.pose.by_stamp()
+        for stamp in sorted(keypoints, reverse=True):
+            if stamp <= after_ns or stamp not in poses:
                 continue
-            estimates = sum(1 for p in self.poses[stamp].poses if p.orientation.w or p.orientation.x
+            estimates = sum(1 for p in poses[stamp][-1].poses if p.orientation.w or p.orientation.x
                             or p.orientation.y or p.orientation.z)
-            if len(self.pose.get(stamp, [])) == estimates:
+            if len(pose.get(stamp, [])) == estimates:
                 return stamp
         return None
 
-    def send_bad_image_until_counted(self, timeout: float = 20.0) -> int:
-        """Publish a YUV422 image with a matching box table until /diagnostics counts a bad image; also
-        subscribe to ~/poses asking for transient-local durability, which the node's volatile publisher
-        cannot offer. Returns the time (ns) of the last bad image."""
-        from geometry_msgs.msg import PoseArray
-        from rclpy.qos import DurabilityPolicy, QoSProfile
-        from sensor_msgs.msg import Image, PointCloud2
-
-        from starmap_ros.ros.pointcloud import structured_to_pointcloud2
-
-        image_pub = self.node.create_publisher(Image, "/image", 10)
-        box_pub = self.node.create_publisher(PointCloud2, "/detections", 10)
-        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.node.create_subscription(PoseArray, "/starmap_node/poses", lambda msg: None, latched)
-        _, table = make_scene()
-        self.diagnostics.clear()
-        deadline, sent = time.monotonic() + timeout, 0
-        while time.monotonic() < deadline:
-            msg = Image(height=2, width=2, encoding="yuv422", step=4, data=bytes(8))
-            msg.header.stamp = self.node.get_clock().now().to_msg()
-            box_pub.publish(structured_to_pointcloud2(table, msg.header))
-            image_pub.publish(msg)
-            sent = self._stamp(msg)
-            end = time.monotonic() + 0.3
-            while time.monotonic() < end:
-                self.executor.spin_once(timeout_sec=0.05)
-            for d in self.diagnostics:
-                values = {kv.key: kv.value for kv in d.status[0].values}
-                if values.get("dropped_bad_image", "0") != "0":
-                    assert "yuv422" in values["last_error"], values["last_error"]
-                    return sent
-        raise AssertionError("the node's diagnostics never counted the bad image")
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+    def wait_frame(self, after_ns: int, timeout: float, what: str) -> int:
+        return self.driver.wait_until(lambda: self.complete_frame(after_ns), timeout, what)
 
 
-def _check_frame(listener: Listener, stamp: int, pipeline: StarMapPipeline, config: DecodeConfig):
+def send_bad_image_until_counted(driver: NodeDriver, timeout: float = 20.0) -> int:
+    """Publish a YUV422 image with a matching box table until /diagnostics counts a bad image; also subscribe
+    to ~/poses asking for transient-local durability, which the node's volatile publisher cannot offer.
+    Returns the stamp (ns) of the last bad image."""
+    from geometry_msgs.msg import PoseArray
+    from rclpy.qos import DurabilityPolicy, QoSProfile
+    from sensor_msgs.msg import Image
+
+    latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    driver.subscribe(PoseArray, "/starmap_node/poses", latched)
+    _, table = make_scene()
+    since, deadline = time.monotonic(), time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = Image(height=2, width=2, encoding="yuv422", step=4, data=bytes(8))
+        msg.header.frame_id = driver.frame_id
+        sent = driver.publish(msg, driver.detections_message(table, 0), stamp_ns=time.time_ns())
+        time.sleep(0.3)
+        counted = [d for d in driver.diagnostics_since(since) if d.count("dropped_bad_image")]
+        if counted:
+            assert "yuv422" in counted[0].values["last_error"], counted[0].values["last_error"]
+            return sent
+    raise AssertionError("the node's diagnostics never counted the bad image")
+
+
+def _check_frame(outputs: Outputs, stamp: int, pipeline: StarMapPipeline, config: DecodeConfig):
     """Compare the node's messages for ``stamp`` with the pipeline's result on the scene; returns it."""
     image, table = make_scene()
     boxes = Boxes(np.stack([table[k] for k in ("x_min", "y_min", "x_max", "y_max")], axis=1), table["score"],
                   tuple(str(c) for c in table["class_id"]))
     frame = pipeline.process(image, boxes, config)
     expected = keypoint_table(frame)
-    got = np.array(pointcloud2_to_structured(listener.keypoints[stamp]))
+    keypoints, pose_array, stamped = outputs.frame(stamp)
+    got = np.array(pointcloud2_to_structured(keypoints))
     assert got.dtype.names == expected.dtype.names and got.shape == expected.shape
     for name in expected.dtype.names:
         np.testing.assert_allclose(got[name], expected[name], atol=1e-5, err_msg=name)
     camera = PinholeCamera.assumed(image.shape)
-    poses = listener.poses[stamp].poses
+    poses = pose_array.poses
     assert len(poses) == len(frame.objects) == 4
     for pose, obj in zip(poses, frame.objects):
         q = [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]
         np.testing.assert_allclose(q, obj.quaternion if obj.has_estimate else [0, 0, 0, 0], atol=1e-6)
         np.testing.assert_allclose([pose.position.x, pose.position.y, pose.position.z],
                                    object_position(obj, camera), atol=1e-9)
-    stamped = listener.pose.get(stamp, [])
     assert len(stamped) == frame.num_estimates
     for msg, obj in zip(stamped, [o for o in frame.objects if o.has_estimate]):
         assert msg.header.frame_id == "camera_optical_frame"
@@ -288,73 +223,68 @@ def _check_frame(listener: Listener, stamp: int, pipeline: StarMapPipeline, conf
 @pytest.mark.slow
 def test_node_over_dds(tmp_path):
     model = build_tiny_model(tmp_path / "tiny.onnx", S, G, weights=WEIGHTS)
-    params = _params_file(tmp_path, model)
-    node = _start(["-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(params),
-                   "-p", "detections_type:=box_table"], tmp_path / "node.log")
-    publisher = _start(["-m", "test.ros.test_node_dds", "publish", "--rate", "5"],
-                       tmp_path / "publisher.log")
-    listener = None
+    node = _node(tmp_path, ["-p", "detections_type:=box_table"], params=_params_file(tmp_path, model))
+    publisher = _publisher(tmp_path, "--rate", "5")
+    driver = None
     try:
-        listener = Listener()
+        driver = NodeDriver(DOMAIN_ID)
+        outputs = Outputs(driver)
         pipeline = StarMapPipeline(StarMapSession(model, threads=1), class_names={"0": "box"})
-        stamp = listener.spin_until(listener.complete_frame, 60.0, "a first complete output frame")
-        frame = _check_frame(listener, stamp, pipeline, EXACT)
+        stamp = outputs.wait_frame(0, 60.0, "a first complete output frame")
+        frame = _check_frame(outputs, stamp, pipeline, EXACT)
         statuses = [o.status for o in frame.objects]
         assert statuses == ["ok", "ok", "rejected_box:too_small", "too_few_keypoints"]
         assert frame.objects[0].num_keypoints == 7 and (frame.objects[0].keypoint_ids >= 0).all()
         assert (frame.objects[1].keypoint_ids == -1).all()  # class id 1 has no category name: no template
         turned = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
         np.testing.assert_allclose(frame.objects[1].rotation_view, turned, atol=1e-5)
-        np.testing.assert_allclose(frame.objects[0].rotation_optical, view_to_optical(np.eye(3)), atol=1e-5)
+        optical = np.diag([1.0, -1.0, -1.0])  # identity view rotation in the optical frame (REP 103)
+        np.testing.assert_allclose(frame.objects[0].rotation_optical, optical, atol=1e-5)
 
         # ~/markers and ~/debug_image are built because this process subscribes to them
-        listener.spin_until(lambda: listener.markers and listener.debug_images, 20.0,
-                            "markers and a debug image")
-        namespaces = [m.ns for m in listener.markers[-1].markers]
+        driver.wait_until(lambda: len(outputs.markers) and len(outputs.debug_images), 20.0,
+                          "markers and a debug image")
+        namespaces = [m.ns for m in outputs.markers.messages()[-1].markers]
         assert namespaces.count("starmap_axes") == 2 and namespaces.count("starmap_keypoints") == 2
-        debug = listener.debug_images[-1]
+        debug = outputs.debug_images.messages()[-1]
         assert (debug.width, debug.height, debug.encoding) == (WIDTH, HEIGHT, "rgb8")
 
-        rejected = listener.set_parameter("peak_threshold", 5.0)
+        rejected = driver.set_parameters(peak_threshold=5.0)[0]
         assert not rejected.successful
-        rejected = listener.set_parameter("solver", "ransac")
+        rejected = driver.set_parameters(solver="ransac")[0]
         assert not rejected.successful and "solver" in rejected.reason
-        assert not listener.set_parameter("model_path", "/elsewhere.onnx").successful  # read-only
-        assert listener.set_parameter("peak_threshold", 0.6).successful
+        assert not driver.set_parameters(model_path="/elsewhere.onnx")[0].successful  # read-only
+        assert driver.set_parameters(peak_threshold=0.6)[0].successful
         changed_at = time.time_ns()
-        stamp = listener.spin_until(lambda: listener.complete_frame(changed_at), 30.0,
-                                    "a frame after the change")
-        frame = _check_frame(listener, stamp, pipeline, EXACT.with_changes(peak_threshold=0.6))
+        stamp = outputs.wait_frame(changed_at, 30.0, "a frame after the change")
+        frame = _check_frame(outputs, stamp, pipeline, EXACT.with_changes(peak_threshold=0.6))
         assert frame.objects[0].num_keypoints == 5  # the two weak peaks (0.45) are gone
 
         def steady():  # a full period while the publisher sends 5 frames/s (the first one includes start-up)
-            return [d for d in listener.diagnostics if d.status and float({
-                kv.key: kv.value for kv in d.status[0].values}.get("rate_frames_hz", "0")) >= 3.0]
+            return [d for d in driver.diagnostics_since(0.0) if float(d.values.get("rate_frames_hz", "0")) >= 3.0]
 
-        diagnostics = listener.spin_until(steady, 20.0, "diagnostics of a period with >= 3 frames/s")
-        values = {kv.key: kv.value for kv in diagnostics[-1].status[0].values}
-        assert "starmap_node" in diagnostics[-1].status[0].name
+        diagnostics = driver.wait_until(steady, 20.0, "diagnostics of a period with >= 3 frames/s")
+        values = diagnostics[-1].values
+        assert "starmap_node" in diagnostics[-1].name
         assert float(values["rate_images_hz"]) >= 3.0 and float(values["inference_ms_mean"]) > 0
         assert float(values["latency_ms_mean"]) > 0 and float(values["objects_per_frame"]) == 4.0
         assert values["dropped_box_too_small"] != "0"
 
-        bad_at = listener.send_bad_image_until_counted()
-        stamp = listener.spin_until(lambda: listener.complete_frame(bad_at), 30.0, "frames after a bad image")
-        _check_frame(listener, stamp, pipeline, EXACT.with_changes(peak_threshold=0.6))  # the node lives on
+        bad_at = send_bad_image_until_counted(driver)
+        stamp = outputs.wait_frame(bad_at, 30.0, "frames after a bad image")
+        _check_frame(outputs, stamp, pipeline, EXACT.with_changes(peak_threshold=0.6))  # the node lives on
 
-        from rcl_interfaces.srv import ListParameters
-
-        names = set(listener.call(listener.list_client, ListParameters.Request()).result.names)
+        names = driver.list_parameters()
         builtin = {"use_sim_time", "start_type_description_service"}  # every rclpy node declares these
         ours = {n for n in names if not n.startswith("qos_overrides.") and n not in builtin}
         assert ours == set(PARAMETER_NAMES)
         assert "qos_overrides./image.subscription.reliability" in names
     finally:
-        if listener is not None:
-            listener.close()
-        _stop(publisher)
-        status = _stop(node)
-    log = (tmp_path / "node.log").read_text()
+        if driver is not None:
+            driver.close()
+        stop_quietly(publisher)
+        status = stop_quietly(node)
+    log = node.log_text()
     assert "starmap_node ready" in log and "XMLPARSER" not in log, log
     assert "image rejected: unsupported image encoding 'yuv422'" in log, log
     assert "incompatible QoS peer(s) (policy DURABILITY)" in log, log
@@ -387,11 +317,10 @@ def test_node_refuses_to_start_with_a_clear_message(tmp_path):
     processes = {}
     for name, (arguments, _) in cases.items():
         ros_args = [a for argument in arguments for a in ("-p", argument)]
-        processes[name] = _start(["-m", "starmap_ros.ros.node", "--ros-args", *ros_args],
-                                 tmp_path / f"{name}.log")
+        processes[name] = _node(tmp_path, ros_args, f"{name}.log")
     for name, (_, texts) in cases.items():
-        assert processes[name].wait(timeout=60) == 1, name
-        log = (tmp_path / f"{name}.log").read_text()
+        assert processes[name].wait_exit(timeout=60) == 1, name
+        log = processes[name].log_text()
         assert "starmap_node cannot start" in log and all(t in log for t in texts), log
         assert "Traceback" not in log, log
 
@@ -402,19 +331,18 @@ def test_node_latency(tmp_path, objects):
     """End-to-end latency (image stamp -> outputs published, from /diagnostics) with N objects, tiny model.
     Prints the figures; run with ``pytest -m long -s -k latency``."""
     model = build_tiny_model(tmp_path / "tiny.onnx", S, G, weights=WEIGHTS)
-    params = _params_file(tmp_path, model)
-    node = _start(["-m", "starmap_ros.ros.node", "--ros-args", "--params-file", str(params),
-                   "-p", "detections_type:=box_table", "-p", "threads:=2"], tmp_path / "node.log")
-    publisher = _start(["-m", "test.ros.test_node_dds", "publish", "--rate", "10",
-                        "--objects", str(objects)], tmp_path / "publisher.log")
-    listener = None
+    node = _node(tmp_path, ["-p", "detections_type:=box_table", "-p", "threads:=2"],
+                 params=_params_file(tmp_path, model))
+    publisher = _publisher(tmp_path, "--rate", "10", "--objects", str(objects))
+    driver = None
     try:
-        listener = Listener()
-        listener.spin_until(listener.complete_frame, 60.0, "a first output frame")
-        listener.diagnostics.clear()
-        listener.spin_until(lambda: len(listener.diagnostics) >= 6, 30.0, "six diagnostics periods")
-        periods = [{kv.key: float(kv.value) for kv in d.status[0].values
-                    if kv.key.endswith(("_ms_mean", "_hz"))} for d in listener.diagnostics[1:]]
+        driver = NodeDriver(DOMAIN_ID)
+        outputs = Outputs(driver)
+        outputs.wait_frame(0, 60.0, "a first output frame")
+        since = time.monotonic()
+        driver.wait_until(lambda: len(driver.diagnostics_since(since)) >= 6, 30.0, "six diagnostics periods")
+        periods = [{k: float(v) for k, v in d.values.items() if k.endswith(("_ms_mean", "_hz"))}
+                   for d in driver.diagnostics_since(since)[1:]]
         latency = np.median([p["latency_ms_mean"] for p in periods])
         inference = np.median([p["inference_ms_mean"] for p in periods])
         frames = np.median([p["rate_frames_hz"] for p in periods])
@@ -422,10 +350,10 @@ def test_node_latency(tmp_path, objects):
               f"model {inference:.2f} ms, {frames:.1f} frames/s")
         assert 0 < latency < 1000 and frames > 5
     finally:
-        if listener is not None:
-            listener.close()
-        _stop(publisher)
-        _stop(node)
+        if driver is not None:
+            driver.close()
+        stop_quietly(publisher)
+        stop_quietly(node)
 
 
 # --- diagnostics figures (no DDS) ------------------------------------------------------------------------

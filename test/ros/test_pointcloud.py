@@ -50,7 +50,7 @@ def keypoint_records(n: int) -> np.ndarray:
     rec = np.zeros(n, dtype=KEYPOINT_DTYPE)
     rec["object_index"] = np.arange(n) // 2
     rec["keypoint_id"] = rng.integers(-1, 10, n)
-    for name in ("u", "v", "score", "depth", "canview_x", "canview_y", "canview_z"):
+    for name in ("u", "v", "score", "depth", "canview_x", "canview_y", "canview_z", "x", "y", "z"):
         rec[name] = rng.normal(size=n)
     return rec
 
@@ -59,10 +59,10 @@ def test_keypoint_layout_is_packed_and_named_as_designed():
     msg = structured_to_pointcloud2(keypoint_records(4), RclpyHeader(frame_id="cam"))
     assert isinstance(msg, RclpyPointCloud2)
     assert [f.name for f in msg.fields] == ["object_index", "keypoint_id", "u", "v", "score", "depth",
-                                            "canview_x", "canview_y", "canview_z"]
-    assert [f.offset for f in msg.fields] == list(range(0, 36, 4))
-    assert [f.datatype for f in msg.fields] == [RclpyPointField.INT32] * 2 + [RclpyPointField.FLOAT32] * 7
-    assert (msg.height, msg.width, msg.point_step, msg.row_step) == (1, 4, 36, 144)
+                                            "canview_x", "canview_y", "canview_z", "x", "y", "z"]
+    assert [f.offset for f in msg.fields] == list(range(0, 48, 4))
+    assert [f.datatype for f in msg.fields] == [RclpyPointField.INT32] * 2 + [RclpyPointField.FLOAT32] * 10
+    assert (msg.height, msg.width, msg.point_step, msg.row_step) == (1, 4, 48, 192)
     assert msg.is_bigendian is False and msg.is_dense is True and msg.header.frame_id == "cam"
 
 
@@ -102,7 +102,7 @@ def test_rosbags_class_needs_its_field_class():
 
 def test_empty_cloud_keeps_fields():
     msg = structured_to_pointcloud2(np.zeros(0, dtype=KEYPOINT_DTYPE), RclpyHeader())
-    assert (msg.width, msg.height, len(msg.data), len(msg.fields)) == (0, 1, 0, 9)
+    assert (msg.width, msg.height, len(msg.data), len(msg.fields)) == (0, 1, 0, 12)
     back = pointcloud2_to_structured(msg)
     assert back.shape == (0,) and back.dtype.names == KEYPOINT_DTYPE.names
 
@@ -159,7 +159,7 @@ def test_organised_cloud_with_row_padding():
     assert back.shape == (2, 3)
     assert_records_equal(back, rec)
     rebuilt = structured_to_pointcloud2(back, RclpyHeader())
-    assert (rebuilt.height, rebuilt.width, rebuilt.row_step) == (2, 3, 3 * 36)
+    assert (rebuilt.height, rebuilt.width, rebuilt.row_step) == (2, 3, 3 * 48)
     assert_records_equal(pointcloud2_to_structured(rebuilt), rec)
 
 
@@ -199,7 +199,7 @@ def test_bad_arrays_are_rejected():
 def test_bad_messages_are_rejected_with_the_field_named():
     good = hand_built_cloud(keypoint_records(2), big_endian=False)
     short = SimpleNamespace(**{**vars(good), "data": good.data[:-1]})
-    with pytest.raises(PointCloudError, match=r"71 bytes.*height\*row_step = 1\*72 = 72"):
+    with pytest.raises(PointCloudError, match=r"95 bytes.*height\*row_step = 1\*96 = 96"):
         pointcloud2_to_structured(short)
     narrow = SimpleNamespace(**{**vars(good), "row_step": 71})
     with pytest.raises(PointCloudError, match="row_step=71"):

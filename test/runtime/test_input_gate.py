@@ -1,4 +1,5 @@
-"""The stamp synchroniser and the newest-frame slot: exact, slop, out of order, overflow, threads."""
+"""The stamp synchroniser, the newest-frame slot and the input gate in front of them: exact, slop, out of
+order, overflow, threads; zero and future stamps, jump reset, drop names, swappable pairing."""
 
 from __future__ import annotations
 
@@ -7,9 +8,23 @@ import threading
 import time
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
-from starmap_ros.runtime.input_gate import SYNC_DROP_REASONS, LatestFrameSlot, StampSynchronizer, stamp_to_ns
+from starmap_ros.runtime.input_gate import (
+    DROP_REASONS,
+    IMAGE_DROP_REASONS,
+    MAX_FUTURE_STAMP_S,
+    STAMP_JUMP_S,
+    SYNC_DROP_REASONS,
+    InputGate,
+    LatestFrameSlot,
+    MatchedPair,
+    StampSynchronizer,
+    jump_limit_s,
+    jump_message,
+    stamp_to_ns,
+)
 
 MS = 1_000_000  # nanoseconds per millisecond
 
@@ -214,3 +229,117 @@ def test_latest_frame_slot_wakes_a_waiting_worker_and_closes():
     assert not waiter.is_alive() and got == ["frame", None] and slot.closed
     start = time.monotonic()
     assert slot.take(timeout=1.0) is None and time.monotonic() - start < 0.5
+
+
+# --- the input gate: stamp checks, pairing, jump reset, drop names -------------------------------------------
+NOW = 1_700_000_000 * 10**9  # a clock time in ns
+
+
+def test_gate_drops_zero_stamps_of_either_stream_with_advice():
+    gate = InputGate.by_stamp(0.0, 4)
+    image, detections = gate.add_image(0, NOW, "img"), gate.add_detections(0, NOW, "det")
+    assert (image.dropped, detections.dropped) == ("image_zero_stamp", "detections_zero_stamp")
+    assert image.pairs == () and "header stamp is 0" in image.advice and "fill header.stamp" in image.advice
+    counts = gate.counts()
+    assert (counts["image_zero_stamp"], counts["detections_zero_stamp"], counts["released"]) == (1, 1, 0)
+    assert gate.pending() == (0, 0)  # nothing of them reached the synchroniser
+
+
+def test_gate_drops_future_stamps_beyond_the_limit_naming_the_clock():
+    gate = InputGate.by_stamp(0.0, 4, clock_name="the bag's receive time")
+    ahead = gate.add_image(NOW + int((MAX_FUTURE_STAMP_S + 1) * 1e9), NOW, "img")
+    assert ahead.dropped == "image_future_stamp"
+    assert f"{MAX_FUTURE_STAMP_S + 1:.1f} s ahead of the bag's receive time" in ahead.advice
+    near = NOW + int((MAX_FUTURE_STAMP_S - 1) * 1e9)
+    assert gate.add_image(near, NOW, "img").dropped is None  # within the limit: queued
+    assert len(gate.add_detections(near, NOW, "det").pairs) == 1
+    # a clock that has not started (sim time before /clock) cannot judge the future
+    assert gate.add_image(near + 10**18, 0, "img").dropped is None
+    assert gate.counts()["image_future_stamp"] == 1
+
+
+def test_gate_restarts_pairing_after_a_jump_back_and_counts_the_queued_as_reset():
+    gate = InputGate.by_stamp(0.05, 4)
+    assert jump_limit_s(0.05) == STAMP_JUMP_S and jump_limit_s(5.0) == 10.0
+    gate.add_image(NOW, NOW, "a")
+    assert len(gate.add_detections(NOW, NOW, "a").pairs) == 1
+    gate.add_image(NOW + 100 * MS, NOW, "queued")
+    late = gate.add_image(NOW - 500 * MS, NOW, "late")  # within the jump limit: an ordinary late message
+    assert late.dropped == "sync_image_stale" and late.jump_s is None
+    rewound = gate.add_image(NOW - 60 * 10**9, NOW, "b")  # a minute back: the publisher restarted
+    assert rewound.jump_s == pytest.approx(60.0) and rewound.dropped is None
+    assert "stamps jumped back by 60.0 s" in jump_message(rewound.jump_s)
+    assert [p.image for p in gate.add_detections(NOW - 60 * 10**9, NOW, "b").pairs] == ["b"]
+    counts = gate.counts()
+    assert (counts["sync_image_reset"], counts["sync_image_stale"], counts["stamp_jumps"]) == (1, 1, 1)
+    assert counts["released"] == 2
+
+
+def test_gate_counts_use_the_node_names_and_account_for_every_image():
+    rng = np.random.default_rng(7)
+    gate = InputGate.by_stamp(0.02, 3)
+    images = 0
+    for _ in range(400):
+        stamp = NOW + int(rng.integers(-3000, 3000)) * MS if rng.random() < 0.9 else 0
+        if rng.random() < 0.5:
+            images += 1
+            gate.add_image(stamp, NOW, "img")
+        else:
+            gate.add_detections(stamp and stamp + int(rng.integers(-30, 30)) * MS, NOW, "det")
+    counts = gate.counts()
+    assert set(IMAGE_DROP_REASONS) <= set(counts) and set(DROP_REASONS) <= set(counts)
+    assert counts["image_zero_stamp"] > 0 and counts["stamp_jumps"] > 0 and counts["sync_image_stale"] > 0
+    dropped = sum(counts[reason] for reason in IMAGE_DROP_REASONS)
+    assert counts["released"] + dropped + gate.pending()[0] == images
+
+
+def test_whole_image_gate_checks_stamps_and_passes_each_image_alone():
+    gate = InputGate(None)
+    assert not gate.pairs_detections
+    (pair,) = gate.add_image(5 * MS, NOW, "img").pairs
+    assert (pair.image, pair.detections, pair.stamp_ns) == ("img", None, 5 * MS)
+    assert gate.add_image(0, NOW, "img").dropped == "image_zero_stamp"
+    assert gate.counts()["released"] == 1 and gate.pending() == (0, 0)
+    with pytest.raises(ValueError, match="whole-image mode"):
+        gate.add_detections(5 * MS, NOW, "det")
+
+
+class _ExactAnywhere:
+    """A stand-in pairing strategy: an image meets the detection set of its exact stamp, whenever it came."""
+
+    resets, last_jump_s = 0, 0.0
+
+    def __init__(self):
+        self.waiting = ({}, {})
+        self.matched = 0
+
+    def _add(self, own, other, stamp, item, image_first):
+        if stamp not in other:
+            own[stamp] = item
+            return []
+        self.matched += 1
+        partner = other.pop(stamp)
+        image, detections = (item, partner) if image_first else (partner, item)
+        return [MatchedPair(image, detections, stamp)]
+
+    def add_image(self, stamp_ns, item):
+        return self._add(self.waiting[0], self.waiting[1], stamp_ns, item, True)
+
+    def add_detections(self, stamp_ns, item):
+        return self._add(self.waiting[1], self.waiting[0], stamp_ns, item, False)
+
+    def counters(self):
+        return {"matched": self.matched}
+
+    def pending(self):
+        return len(self.waiting[0]), len(self.waiting[1])
+
+
+def test_gate_takes_another_pairing_strategy():
+    gate = InputGate(_ExactAnywhere())
+    gate.add_image(300 * MS, NOW, "img300")
+    gate.add_image(100 * MS, NOW, "img100")  # older than a queued one: still pairs with this strategy
+    assert [p.image for p in gate.add_detections(100 * MS, NOW, "det100").pairs] == ["img100"]
+    assert gate.add_detections(0, NOW, "det0").dropped == "detections_zero_stamp"  # the checks stay
+    counts = gate.counts()
+    assert counts["released"] == 1 and counts["sync_image_stale"] == 0 and gate.pending() == (1, 0)

@@ -1,5 +1,7 @@
 """The model interface spec: metadata round trip, validation and normalisation."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -33,3 +35,23 @@ def test_normalize_matches_formula():
     assert len(CHANNELS) == 5
     with pytest.raises(ValueError, match="RGB"):
         spec.normalize(np.zeros((1, 8, 8), np.uint8)[..., None])
+
+
+def test_for_model_serialises_config_and_templates():
+    templates = {"categories": {"mug": {"names": ["rim", "handle"], "points": [[0.0, 0.1, 0.4], [0.5, 0.0, 0.0]]}}}
+    spec = ModelSpec.for_model(64, 16, config={"preset": "tiny", "data": Path("/tmp/cache")}, templates=templates)
+    assert (spec.input_size, spec.output_size, spec.mean, spec.std) == (64, 16, IMAGENET_MEAN, IMAGENET_STD)
+    assert spec.config() == {"preset": "tiny", "data": "/tmp/cache"}  # a Path is written as its text
+    assert spec.templates() == templates and " " not in spec.templates_json  # compact JSON
+    assert ModelSpec.from_metadata(spec.to_metadata()) == spec
+    bare = ModelSpec.for_model(32, 8)
+    assert bare.config() == {} and bare.templates() == {"categories": {}}
+
+
+def test_for_model_rejects_bad_templates_and_sizes():
+    with pytest.raises(ValueError, match="categories"):
+        ModelSpec.for_model(64, 16, templates={"mug": {}})
+    with pytest.raises(ValueError, match="category 'mug' is malformed"):
+        ModelSpec.for_model(64, 16, templates={"categories": {"mug": {"names": ["a"], "points": [[0, 0]]}}})
+    with pytest.raises(ValueError, match="multiple"):
+        ModelSpec.for_model(64, 15)

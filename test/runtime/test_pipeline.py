@@ -9,7 +9,6 @@ import pytest
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.core.crop import crop_transform_for_box, warp_crop
 from starmap_ros.core.decode import decode
-from starmap_ros.core.geometry import VIEW_TO_OPTICAL, quaternion_from_matrix
 from starmap_ros.runtime.model_spec import IMAGENET_STD
 from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
 from starmap_ros.runtime.session import StarMapSession
@@ -63,8 +62,9 @@ def test_keypoints_on_blobs_and_identity_viewpoint(planar_session):
     np.testing.assert_allclose(obj.keypoints_xy[order], expected, atol=1e-6)
     # canview grows with column (x) and falls with row (y up): the canonical frame is the view frame.
     np.testing.assert_allclose(obj.rotation_view, np.eye(3), atol=1e-5)
-    np.testing.assert_allclose(obj.rotation_optical, VIEW_TO_OPTICAL, atol=1e-5)
-    np.testing.assert_allclose(obj.quaternion, quaternion_from_matrix(VIEW_TO_OPTICAL), atol=1e-5)
+    np.testing.assert_allclose(obj.rotation_optical, np.diag([1.0, -1.0, -1.0]), atol=1e-5)  # REP 103 flip
+    # diag(1, -1, -1) is half a turn about x: the quaternion (x, y, z, w) = (+-1, 0, 0, 0)
+    np.testing.assert_allclose(np.abs(obj.quaternion), [1.0, 0.0, 0.0, 0.0], atol=1e-5)
     assert obj.scale > 0 and obj.residual < 1e-5
     assert frame.num_estimates == 1 and frame.timing.model_ms > 0
     assert frame.timing.total_ms >= frame.timing.model_ms

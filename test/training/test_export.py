@@ -11,14 +11,15 @@ import torch
 from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
 from starmap_ros.runtime.session import StarMapSession
 from test.training.test_train_e2e import make_fake_cache
+from training.checkpoint import make_checkpoint
 from training.evaluate import main as evaluate_main
-from training.export import export_onnx, parity, read_metadata, spec_for
-from training.hourglass import StackedHourglass
-from training.presets import ModelConfig
+from training.export import export_config, export_onnx, parity, read_metadata, spec_for_checkpoint
+from training.hourglass import HourglassConfig, StackedHourglass
+from training.model import spec_for
 from training.quantize import CropCalibrationReader, output_conv_nodes, quantize_model, sample_calibration_records
 
-CONFIG = ModelConfig(num_stacks=2, features=16, modules_per_level=1, depth=2, input_size=64, output_size=16)
-TEMPLATES = '{"categories":{"box":{"names":["a","b","c"],"points":[[0,0,0],[0.1,0,0],[0,0.1,0]]}}}'
+CONFIG = HourglassConfig(num_stacks=2, features=16, modules_per_level=1, depth=2, input_size=64, output_size=16)
+TEMPLATES = {"categories": {"box": {"names": ["a", "b", "c"], "points": [[0, 0, 0], [0.1, 0, 0], [0, 0.1, 0]]}}}
 
 
 def _random_model(seed: int = 0) -> StackedHourglass:
@@ -37,7 +38,7 @@ def exported(tmp_path_factory):
     path = str(tmp_path_factory.mktemp("export") / "model.onnx")
     model = _random_model()
     model.train()  # the exporter must switch to eval itself and restore the mode afterwards
-    export_onnx(model, path, spec_for(model, {"note": "test"}, TEMPLATES))
+    export_onnx(model, path, spec_for(CONFIG, {"note": "test"}, TEMPLATES))
     assert model.training
     return model, path
 
@@ -62,10 +63,22 @@ def test_interface_and_metadata(exported):
     assert out.shape == (2, 5, 16, 16)
 
 
+def test_spec_for_checkpoint_reads_the_checkpoint():
+    model = _random_model()
+    checkpoint = make_checkpoint(model, None, {"step": 7, "stage": 3}, {"data": "cache", "preset": "x"},
+                                 {"depth_weight": 0.5}, {"acc_pi6": 0.25})
+    spec = spec_for_checkpoint(checkpoint)
+    assert (spec.input_size, spec.output_size) == (CONFIG.input_size, CONFIG.output_size)
+    assert spec.config() == export_config(checkpoint)
+    assert spec.config()["model_config"] == CONFIG.to_dict() and spec.config()["progress"]["step"] == 7
+    assert spec.templates() == {"categories": {}}
+    assert spec_for_checkpoint(checkpoint, TEMPLATES).templates() == TEMPLATES
+
+
 def test_opset_below_17_is_refused(tmp_path):
     model = _random_model()
     with pytest.raises(ValueError, match="opset"):
-        export_onnx(model, str(tmp_path / "m.onnx"), spec_for(model, {}, TEMPLATES), opset=13)
+        export_onnx(model, str(tmp_path / "m.onnx"), spec_for(CONFIG, {}, TEMPLATES), opset=13)
 
 
 def test_static_int8_keeps_heads_float_and_evaluates(exported, tmp_path):
@@ -87,7 +100,7 @@ def test_static_int8_keeps_heads_float_and_evaluates(exported, tmp_path):
     assert output_conv_nodes(proto) == kept
     metadata = read_metadata(out)
     assert json.loads(metadata["starmap.quantization"])["per_channel"] is True
-    assert ModelSpec.from_metadata(metadata).templates_json == TEMPLATES
+    assert ModelSpec.from_metadata(metadata).templates() == TEMPLATES
     x = np.random.default_rng(1).standard_normal((3, 3, 64, 64)).astype(np.float32)
     fp32, int8 = StarMapSession(path, threads=1).run(x), StarMapSession(out, threads=1).run(x)
     assert int8.shape == fp32.shape and np.all(np.isfinite(int8))

@@ -3,9 +3,8 @@
 import pytest
 import torch
 
-from training.hourglass import StackedHourglass
+from training.hourglass import HourglassConfig, StackedHourglass
 from training.losses import LossConfig, new_channels, starmap_loss, zero_output_channels
-from training.presets import ModelConfig
 
 
 def _batch(n=2, g=8):
@@ -67,7 +66,7 @@ def test_new_channels_are_zeroed_in_every_head():
     assert new_channels(1, 2) == (1, 2, 3)
     assert new_channels(2, 3) == (4,)
     assert new_channels(3, 3) == ()
-    config = ModelConfig(num_stacks=2, features=16, modules_per_level=1, depth=2, input_size=64, output_size=16)
+    config = HourglassConfig(num_stacks=2, features=16, modules_per_level=1, depth=2, input_size=64, output_size=16)
     model = StackedHourglass(config)
     before = [head.weight.detach().clone() for head in model.heads]
     zero_output_channels(model.heads, new_channels(1, 2))

@@ -1,4 +1,4 @@
-"""End to end on a tiny fake cache: train a few steps per stage, checkpoints, resume, export, evaluate.
+"""End to end on a tiny fake cache: the loss falls, a few steps per stage, checkpoints, resume, export, evaluate.
 
 ``make_fake_cache`` writes what the synthetic generator writes (``<split>.jsonl`` SampleRecords, images,
 ``templates.json``): coloured dots at the projected corners of a box, simple enough for the real
@@ -14,16 +14,21 @@ import numpy as np
 import pytest
 import torch
 
+from starmap_ros.runtime.model_spec import ModelSpec
 from training.checkpoint import load_checkpoint, model_from_checkpoint
-from training.engine import NonFiniteLossError, Precision, Progress, train_step
+from training.dataset import StarMapDataset
 from training.evaluate import main as evaluate_main
 from training.export import main as export_main
-from training.hourglass import StackedHourglass
+from training.export import read_metadata, spec_for_checkpoint, templates_for
 from training.losses import LossConfig
+from training.model import build_model
 from training.model_card import _training_lines, run_chain
 from training.presets import get_preset
-from training.records import SampleRecord, Viewpoint, write_records
+from training.records import SampleRecord, Viewpoint, read_records, write_records
+from training.step import NonFiniteLossError, Precision, Progress, train_step
+from training.targets import TargetConfig
 from training.train import main as train_main
+from training.train import target_sigma
 
 CORNERS = np.array([[x, y, z] for x in (-0.4, 0.4) for y in (-0.3, 0.3) for z in (-0.25, 0.25)])
 NAMES = tuple(f"corner_{i}" for i in range(len(CORNERS)))
@@ -98,6 +103,10 @@ def test_train_export_evaluate(cache, tmp_path):
 
     model_path = str(tmp_path / "model.onnx")
     export_main(["--checkpoint", os.path.join(run, "last.pt"), "--out", model_path])
+    checkpoint = load_checkpoint(os.path.join(run, "last.pt"))
+    exported = ModelSpec.from_metadata(read_metadata(model_path))
+    assert exported == spec_for_checkpoint(checkpoint, templates_for(checkpoint, None))  # one spec builder
+    assert exported.config()["model_config"] == get_preset("tiny").to_dict()
     report_dir = str(tmp_path / "report")
     report = evaluate_main(["--model", model_path, "--data", cache, "--out", report_dir, "--no-progress",
                             "--latency-runs", "3", "--flip-test"])
@@ -115,6 +124,27 @@ def test_train_export_evaluate(cache, tmp_path):
         text = f.read()
     assert "Table 1" in text and "Table 2" in text and "Table 4" in text and "novel categories" in text
     assert "Regressed channels at the ground-truth keypoints" in text
+
+
+def test_loss_goes_down_on_a_fixed_tiny_set(tmp_path):
+    """60 stage-1 steps (seed 0, no augmentation) on 16 crops: the starmap loss falls well below both its
+    start and the loss of predicting no peaks at all, i.e. the network learns where the keypoints are."""
+    cache = make_fake_cache(str(tmp_path / "cache"), {"train": 16, "val": 4})
+    run = str(tmp_path / "run")
+    train_main(["--data", cache, "--out", run, "--preset", "tiny", "--stage-steps", "60,0,0", "--batch-size", "4",
+                "--workers", "0", "--threads", "1", "--seed", "0", "--no-augment", "--lr", "1e-3",
+                "--val-every", "0", "--val-samples", "4", "--log-every", "1", "--no-progress"])
+    with open(os.path.join(run, "train_log.csv")) as f:
+        totals = np.array([float(r["total"]) for r in csv.DictReader(f)])
+    assert len(totals) == 60
+    first, last = totals[:10].mean(), totals[-10:].mean()
+    assert last < 0.35 * first, (first, last)
+    # The all-zero output's loss: the mean squared target heatmap (the tiny preset has one stack).
+    config = get_preset("tiny")
+    dataset = StarMapDataset(read_records(os.path.join(cache, "train.jsonl")), cache,
+                             TargetConfig(config.input_size, config.output_size, sigma=target_sigma(None, 16)))
+    no_peaks = np.mean([np.mean(dataset[i]["target"][0].numpy() ** 2) for i in range(len(dataset))])
+    assert last < 0.5 * no_peaks, (last, no_peaks)
 
 
 def test_checkpoint_round_trip_and_resume(cache, tmp_path):
@@ -175,7 +205,7 @@ def test_time_budget_runs_all_stages(cache, tmp_path):
 
 
 def test_non_finite_loss_stops_with_step_and_term():
-    model = StackedHourglass(get_preset("tiny"))
+    model = build_model(get_preset("tiny"))
     optimizer = torch.optim.RMSprop(model.parameters(), lr=2.5e-4)
     g = 16
     batch = {"image": torch.full((2, 3, 64, 64), float("nan")), "target": torch.zeros(2, 5, g, g),

@@ -9,6 +9,11 @@ relative to the cache root), ``templates.json`` (per-category mean keypoints, ``
 format) and ``manifest.json`` (the generation config, counts and summary figures), written last: a folder
 without a manifest is an interrupted run and is regenerated.
 
+Wide cameras (``--wide-fov-deg LOW HIGH``, off by default): each sample gets a horizontal field of view in that
+range and an off-centre object, labelled in the virtual camera of its perspective crop
+(``training.synthetic.wide``; records carry ``extra["crop"] = "perspective"`` and R_v). Without the flag the
+output, the manifest's config included, is what it always was.
+
 Splits: train / val / test cycle through the seen categories, ``novel`` through ``NOVEL_CATEGORIES`` (held
 out entirely). Every sample has its own random generator seeded by (seed, split, index), so the output is
 byte-identical for the same arguments whatever the number of workers. Workers are processes that are
@@ -33,17 +38,21 @@ from tqdm import tqdm
 
 from training.records import SPLITS, SampleRecord, write_records
 from training.synthetic.categories import NOVEL_CATEGORIES, SEEN_CATEGORIES
-from training.synthetic.scene import generate_sample
+from training.synthetic.scene import SampleConfig, generate_sample
 from training.synthetic.templates import DEFAULT_INSTANCES, compute_templates, write_templates
+from training.synthetic.wide import WideCameraConfig
 
 GENERATOR_VERSION = 1  # bump when the output for the same arguments changes
 RECYCLE_SAMPLES = 200
 IMAGE_FORMATS = ("png", "jpg")
+WIDE_FIELDS = ("wide_fov_deg", "wide_offset", "wide_span")
 
 
 @dataclass(frozen=True)
 class GenerateConfig:
-    """What to generate: samples per split, image side in pixels, seed, image format, template instances."""
+    """What to generate: samples per split, image side in pixels, seed, image format, template instances, and
+    optionally wide cameras (``wide_fov_deg`` (low, high) degrees, None = off; ``wide_offset``, ``wide_span``:
+    see ``wide.WideCameraConfig``)."""
 
     train: int = 20000
     val: int = 500
@@ -53,6 +62,9 @@ class GenerateConfig:
     seed: int = 0
     image_format: str = "png"
     template_instances: int = DEFAULT_INSTANCES
+    wide_fov_deg: tuple[float, float] | None = None
+    wide_offset: float = WideCameraConfig.offset
+    wide_span: tuple[float, float] = WideCameraConfig.span
 
     def __post_init__(self) -> None:
         bad = {s: n for s, n in self.counts().items() if n < 0}
@@ -64,13 +76,27 @@ class GenerateConfig:
             raise ValueError(f"--format must be one of {IMAGE_FORMATS}, got {self.image_format!r}")
         if self.seed < 0 or self.template_instances < 1:
             raise ValueError("--seed must be >= 0 and --template-instances >= 1")
+        self.sample_config()  # validates the wide-camera options
+
+    def sample_config(self) -> SampleConfig | None:
+        """The per-sample config: None (the default scenes) unless wide cameras are on."""
+        if self.wide_fov_deg is None:
+            return None
+        wide = WideCameraConfig(tuple(float(v) for v in self.wide_fov_deg), float(self.wide_offset),
+                                tuple(float(v) for v in self.wide_span))
+        return SampleConfig(size=self.size, wide=wide)
 
     def counts(self) -> dict[str, int]:
         return {"train": self.train, "val": self.val, "test": self.test, "novel": self.novel}
 
     def to_json(self) -> dict:
-        """The config as stored in the manifest (with the generator version and the category split)."""
-        return {**asdict(self), "version": GENERATOR_VERSION, "seen_categories": list(SEEN_CATEGORIES),
+        """The config as stored in the manifest (with the generator version and the category split); the wide
+        options only appear when they are on, so default caches keep their manifest."""
+        fields = asdict(self)
+        if self.wide_fov_deg is None:
+            fields = {k: v for k, v in fields.items() if k not in WIDE_FIELDS}
+        fields = json.loads(json.dumps(fields))  # tuples as lists, as they come back from the manifest
+        return {**fields, "version": GENERATOR_VERSION, "seen_categories": list(SEEN_CATEGORIES),
                 "novel_categories": list(NOVEL_CATEGORIES)}
 
 
@@ -95,7 +121,8 @@ def render_sample(config: GenerateConfig, split: str, index: int) -> tuple[np.nd
     """Sample ``index`` of ``split``: RGB image (size, size, 3) uint8 and its complete record."""
     categories = split_categories(split)
     category = categories[index % len(categories)]
-    image, record = generate_sample(category, sample_rng(config.seed, split, index), config.size)
+    image, record = generate_sample(category, sample_rng(config.seed, split, index), config.size,
+                                    config.sample_config())
     return image, replace(record, image_path=image_path(split, index, config.image_format), split=split)
 
 
@@ -237,6 +264,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help="image file format (jpg is written at quality 95)")
     parser.add_argument("--template-instances", type=int, default=DEFAULT_INSTANCES,
                         help="instances per category averaged into templates.json")
+    parser.add_argument("--wide-fov-deg", type=float, nargs=2, metavar=("LOW", "HIGH"), default=None,
+                        help="wide cameras: horizontal field of view range in degrees (e.g. 40 100), off-centre "
+                             "objects, labels in the perspective crop's virtual camera (default: off)")
+    parser.add_argument("--wide-offset", type=float, default=WideCameraConfig.offset,
+                        help="with --wide-fov-deg: largest shift of the object's centre toward the image edge, "
+                             "0 (centred) to 1 (touching the edge)")
+    parser.add_argument("--wide-span", type=float, nargs=2, metavar=("LOW", "HIGH"),
+                        default=WideCameraConfig.span,
+                        help="with --wide-fov-deg: object diameter over the image width, range")
     parser.add_argument("--chunk", type=int, default=25, help="samples per worker task")
     parser.add_argument("--overwrite", action="store_true",
                         help="regenerate even if --out holds a cache made with other arguments")
@@ -247,8 +283,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        wide_fov = None if args.wide_fov_deg is None else tuple(args.wide_fov_deg)
         config = GenerateConfig(args.train, args.val, args.test, args.novel, args.size, args.seed,
-                                args.image_format, args.template_instances)
+                                args.image_format, args.template_instances, wide_fov, args.wide_offset,
+                                tuple(args.wide_span))
         manifest = generate_dataset(args.out, config, args.workers, args.chunk, args.overwrite,
                                     progress=not args.quiet)
     except ValueError as exc:

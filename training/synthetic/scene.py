@@ -25,6 +25,7 @@ from training.synthetic.instance import Instance, random_material
 from training.synthetic.renderer import Camera, Frame, Light, Renderer, RenderItem, default_renderer
 from training.synthetic.shapes import Mesh, box, cylinder, merge, sphere
 from training.synthetic.textures import random_background, texture_pool
+from training.synthetic.wide import WideCameraConfig, label_virtual_camera, sample_wide_view
 
 # Canonical units (the object's largest side is 1). A keypoint counts as visible when the surface seen at its
 # pixel is this close in depth: the point's neighbourhood is in view (a box corner seen past its own edge),
@@ -61,7 +62,10 @@ class SampleConfig:
     """Random ranges of a single-object sample. Angles in degrees (converted where used), sizes as fractions.
 
     ``span``: the object's bounding-sphere diameter over the image size; ``offset``: the largest shift of the
-    object's centre in the image, as a fraction of the image size; ``principal_jitter`` likewise.
+    object's centre in the image, as a fraction of the image size; ``principal_jitter`` likewise. ``wide``:
+    None (the default: a narrow camera, labelled for the affine crop) or a ``wide.WideCameraConfig`` (a wide
+    camera, off-centre objects, labelled in the perspective crop's virtual camera; ``distance``, ``span`` and
+    ``offset`` are then the wide config's).
     """
 
     size: int = 256
@@ -78,6 +82,7 @@ class SampleConfig:
     noise_prob: float = 0.5
     min_visible_keypoints: int = 3
     max_tries: int = 8
+    wide: WideCameraConfig | None = None
 
     def __post_init__(self) -> None:
         if self.size < 16:
@@ -261,13 +266,18 @@ def generate_sample(category: str, rng: np.random.Generator, size: int = 256,
     for attempt in range(config.max_tries):
         instance = build_instance(category, int(rng.integers(0, 2**31 - 1)))
         radius = float(np.linalg.norm(instance.vertices(), axis=1).max())
-        rotation, translation, camera = sample_view(rng, config, radius)
+        if config.wide is None:
+            rotation, translation, camera = sample_view(rng, config, radius)
+        else:
+            rotation, translation, camera = sample_wide_view(rng, config, radius)
         obj = SceneObject(instance, rotation, translation)
         count = int(rng.integers(1, config.max_occluders + 1)) if rng.random() < config.occluder_prob else 0
         occluders = sample_occluders(rng, camera, obj, count)
         background = random_background(rng, size, size)
         light = sample_light(rng, config.shadow_prob)
         image, (record,), _ = render_scene([obj], camera, background, occluders, light, renderer)
+        if config.wide is not None:
+            record = label_virtual_camera(record, rotation, translation, instance.points, camera)
         if sum(record.visible) >= config.min_visible_keypoints or attempt == config.max_tries - 1:
             return _post_process(rng, image, config), record
     raise AssertionError("unreachable")

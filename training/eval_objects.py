@@ -1,0 +1,241 @@
+"""The evaluation's per-object loop, through the node's pipeline (``starmap_ros.runtime.pipeline``).
+
+Each record (one object: image, box, ground truth) is cropped by ``StarMapPipeline.prepare_crops`` (the node's
+box rules, crop and normalisation), ``config.batch_size`` crops go through one model call, and the outputs are
+decoded, solved and given keypoint ids by ``StarMapPipeline.process_outputs``, so the evaluation and the node
+decode identically. The ground-truth ablation (paper Table 4) writes target channels into the output batch and
+decodes it again with ``process_outputs``. A box the pipeline rejects (too small, outside the image) gets no
+crop: the object counts as a failure (no estimate, no keypoints), as it would on the robot.
+
+Per object: rotation errors (radians, geodesic; None = no estimate) per ablation variant and solver, PCK
+counts with learned and oracle ids, and the channel samples of ``training.channel_errors``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from starmap_ros.core.boxes import Boxes
+from starmap_ros.core.geometry import rotation_error
+from starmap_ros.core.keypoint_ids import Template
+from starmap_ros.core.metrics import pck_learned, pck_oracle
+from starmap_ros.core.viewpoint import METHODS
+from starmap_ros.runtime.model_spec import ModelSpec
+from starmap_ros.runtime.pipeline import (
+    REJECTED_PREFIX,
+    DecodeConfig,
+    ModelRunner,
+    ObjectResult,
+    PreparedCrops,
+    StarMapPipeline,
+)
+from training.channel_errors import channel_samples
+from training.dataset import load_rgb
+from training.records import SampleRecord
+from training.targets import TargetConfig, make_targets
+
+# Ablation variants: which output channels are replaced by the ground-truth target (paper Table 4).
+VARIANT_CHANNELS: dict[str, tuple[int, ...]] = {
+    "predicted": (),
+    "gt_starmap": (0,),
+    "gt_starmap_canview": (0, 1, 2, 3),
+    "gt_starmap_depth": (0, 4),
+    "gt_all": (0, 1, 2, 3, 4),
+}
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """threshold: starmap peak threshold; alpha: PCK fraction of the box size; batch_size: crops per call;
+    flip_test: average with the mirrored crop; min_keypoints: peaks a viewpoint needs; crop_scale: crop side /
+    longer box side; sigma: ground-truth starmap Gaussian (output-grid px) of the ablation (use the training one).
+    """
+
+    threshold: float = 0.05
+    alpha: float = 0.1
+    batch_size: int = 32
+    flip_test: bool = False
+    min_keypoints: int = 3
+    crop_scale: float = 1.5
+    sigma: float = 1.75
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.threshold < 1.0 and 0.0 < self.alpha <= 1.0 and self.batch_size >= 1):
+            raise ValueError(f"EvalConfig: need 0 <= threshold < 1, 0 < alpha <= 1, batch_size >= 1: {self}")
+
+    def decode_config(self, solver: str = "depth") -> DecodeConfig:
+        """The node's DecodeConfig with this evaluation's threshold, crop scale and minimum keypoints."""
+        return DecodeConfig(peak_threshold=self.threshold, crop_scale=self.crop_scale,
+                            min_keypoints=self.min_keypoints, solver=solver)
+
+
+class FlipTestRunner:
+    """A runner whose output is the mean of the crop's and the mirrored crop's (mirrored back, canview x
+    negated: a mirrored object has its canonical x negated). ``spec`` and ``run`` as ``ModelRunner``."""
+
+    def __init__(self, runner: ModelRunner):
+        self.runner = runner
+        self.spec: ModelSpec = runner.spec
+
+    def run(self, batch: np.ndarray) -> np.ndarray:
+        """(N, 5, G, G) outputs of normalised crops (N, 3, S, S)."""
+        outputs = self.runner.run(batch)
+        mirrored = self.runner.run(np.ascontiguousarray(batch[..., ::-1]))[..., ::-1].copy()
+        mirrored[:, 1] *= -1.0
+        return 0.5 * (outputs + mirrored)
+
+
+def evaluation_pipeline(runner: ModelRunner, templates: dict[str, Template], config: EvalConfig
+                        ) -> StarMapPipeline:
+    """The node's pipeline over ``runner`` (flip-tested when asked) with the data's templates for the ids."""
+    model = FlipTestRunner(runner) if config.flip_test else runner
+    return StarMapPipeline(model, config.decode_config(), templates=templates)
+
+
+@dataclass(frozen=True)
+class PreparedRecord:
+    """One record's crop as the pipeline made it; target and mask (5, G, G) are None for a rejected box."""
+
+    record: SampleRecord
+    crops: PreparedCrops
+    target: np.ndarray | None
+    mask: np.ndarray | None
+
+    @property
+    def has_crop(self) -> bool:
+        return len(self.crops.transforms) == 1
+
+
+def prepare_record(pipeline: StarMapPipeline, record: SampleRecord, root: str, config: EvalConfig
+                   ) -> PreparedRecord:
+    """Crop the record's box as the node does (class id = the record's category) and build its targets."""
+    path = record.image_path if os.path.isabs(record.image_path) else os.path.join(root, record.image_path)
+    boxes = Boxes(np.asarray(record.box, dtype=np.float64)[None], np.ones(1), (record.category,))
+    crops = pipeline.prepare_crops(load_rgb(path), boxes)
+    if not crops.transforms:
+        return PreparedRecord(record, crops, None, None)
+    arrays = record.arrays()
+    spec = pipeline.spec
+    target_config = TargetConfig(spec.input_size, spec.output_size, config.sigma, config.crop_scale)
+    target, mask = make_targets(
+        arrays["xy"], arrays["visible"], arrays["canonical"], arrays["depth_px"], crops.transforms[0], target_config,
+        depth_valid=bool(record.extra.get("viewpoint_annotated", True)),
+    )
+    return PreparedRecord(record, crops, target, mask)
+
+
+def decode_variants(pipeline: StarMapPipeline, outputs: np.ndarray, prepared: list[PreparedRecord],
+                    config: EvalConfig) -> dict[str, list[ObjectResult]]:
+    """``process_outputs`` of the outputs (N, 5, G, G) of the records with a crop, once per "variant/solver"
+    key, with that variant's channels taken from the targets."""
+    transforms = [p.crops.transforms[0] for p in prepared]
+    boxes = Boxes(np.concatenate([p.crops.kept.xyxy for p in prepared]) if prepared else np.zeros((0, 4)),
+                  np.ones(len(prepared)), tuple(p.record.category for p in prepared))
+    targets = np.stack([p.target for p in prepared]) if prepared else None
+    decoded = {}
+    for variant, channels in VARIANT_CHANNELS.items():
+        mixed = outputs.copy()
+        if channels and prepared:
+            mixed[:, list(channels)] = targets[:, list(channels)]
+        for method in METHODS:
+            decoded[f"{variant}/{method}"] = pipeline.process_outputs(mixed, transforms, boxes,
+                                                                      config=config.decode_config(method))
+    return decoded
+
+
+def template_order(record: SampleRecord, template: Template) -> tuple[np.ndarray, np.ndarray]:
+    """The record's keypoints (image px, visibility) in the template's order; names it lacks are invisible."""
+    arrays = record.arrays()
+    index = {name: i for i, name in enumerate(record.keypoint_names)}
+    xy = np.zeros((len(template.names), 2))
+    visible = np.zeros(len(template.names), dtype=bool)
+    for k, name in enumerate(template.names):
+        if name in index:
+            xy[k] = arrays["xy"][index[name]]
+            visible[k] = arrays["visible"][index[name]]
+    return xy, visible
+
+
+def keypoint_counts(found: ObjectResult | None, record: SampleRecord, template: Template | None, alpha: float
+                    ) -> dict[str, list[int] | None]:
+    """PCK (correct, total) with learned ids (None without a template) and oracle ids for one object; ``found``
+    None (a rejected box) means no predicted keypoints. Distances in image pixels."""
+    pred_xy = np.zeros((0, 2)) if found is None else found.keypoints_xy
+    arrays = record.arrays()
+    box = (record.box[3] - record.box[1], record.box[2] - record.box[0])
+    oracle = pck_oracle(pred_xy, arrays["xy"], arrays["visible"], box, alpha)
+    learned = None
+    if template is not None:
+        ids = np.zeros(0, np.int64) if found is None else found.keypoint_ids
+        scores = np.zeros(0) if found is None else found.keypoint_scores
+        gt_xy, gt_visible = template_order(record, template)
+        learned = pck_learned(pred_xy, ids, scores, gt_xy, gt_visible, box, alpha)
+    return {"learned": None if learned is None else list(learned), "oracle": list(oracle)}
+
+
+def object_figures(prepared: PreparedRecord, output: np.ndarray | None, decoded: dict[str, ObjectResult] | None,
+                   template: Template | None, alpha: float) -> dict[str, Any]:
+    """All figures of one object: errors per "variant/solver" key, PCK counts, channel samples, status.
+
+    output (5, G, G) and decoded (key -> the object's result) are None for a rejected box."""
+    record = prepared.record
+    keys = [f"{variant}/{method}" for variant in VARIANT_CHANNELS for method in METHODS]
+    gt_rotation = record.rotation()
+    errors = {}
+    for key in keys:
+        result = None if decoded is None else decoded[key]
+        has = result is not None and result.rotation_view is not None
+        errors[key] = float(rotation_error(result.rotation_view, gt_rotation)) if has else None
+    found = None if decoded is None else decoded["predicted/depth"]
+    channels = {"gt": [], "pred": []} if output is None else channel_samples(output, prepared.target, prepared.mask)
+    status = found.status if found is not None else REJECTED_PREFIX + ", ".join(prepared.crops.rejected.values())
+    return {
+        "category": record.category,
+        "image": record.image_path,
+        "status": status,
+        "errors": errors,
+        "pck": keypoint_counts(found, record, template, alpha),
+        "channels": channels,
+        "viewpoint_valid": bool(record.extra.get("viewpoint_annotated", True)),
+    }
+
+
+def evaluate_chunk(pipeline: StarMapPipeline, prepared: list[PreparedRecord], templates: dict[str, Template],
+                   config: EvalConfig) -> list[dict[str, Any]]:
+    """Figures of the records of one model call, in order (the crops of the kept boxes in one batch)."""
+    cropped = [p for p in prepared if p.has_crop]
+    spec = pipeline.spec
+    if cropped:
+        outputs = np.asarray(pipeline.runner.run(np.concatenate([p.crops.batch for p in cropped])))
+    else:
+        outputs = np.zeros((0, 5, spec.output_size, spec.output_size), np.float32)
+    decoded = decode_variants(pipeline, outputs, cropped, config)
+    position = {id(p): i for i, p in enumerate(cropped)}
+    results = []
+    for p in prepared:
+        template = templates.get(p.record.category)
+        i = position.get(id(p))
+        if i is None:
+            results.append(object_figures(p, None, None, template, config.alpha))
+        else:
+            results.append(object_figures(p, outputs[i], {k: v[i] for k, v in decoded.items()}, template,
+                                          config.alpha))
+    return results
+
+
+def evaluate_records(runner: ModelRunner, records: list[SampleRecord], root: str, templates: dict[str, Template],
+                     config: EvalConfig, progress: bool = True) -> list[dict[str, Any]]:
+    """Per-object figures of ``records`` (images under ``root``), ``config.batch_size`` crops per model call."""
+    from tqdm import tqdm
+
+    pipeline = evaluation_pipeline(runner, templates, config)
+    results = []
+    for begin in tqdm(range(0, len(records), config.batch_size), disable=not progress, desc="evaluate"):
+        chunk = records[begin : begin + config.batch_size]
+        results += evaluate_chunk(pipeline, [prepare_record(pipeline, r, root, config) for r in chunk], templates,
+                                  config)
+    return results

@@ -1,0 +1,103 @@
+"""One optimiser step and what it needs: where the run stands (``Progress``), mixed precision, the
+non-finite-loss stop.
+
+A batch is a dict from ``training.dataset.StarMapDataset``: image (N, 3, S, S) normalised, target and mask
+(N, 5, G, G); the model returns one (N, 5, G, G) output per stack (``training.model``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import torch
+from torch import nn
+
+from training.losses import TERM_NAMES, LossConfig, starmap_loss
+
+
+class NonFiniteLossError(RuntimeError):
+    """Raised when a loss term is NaN or infinite; the message names the step, stage and terms."""
+
+
+@dataclass
+class Progress:
+    """Where a run stands: global optimiser step, curriculum stage and the stage's own step and seconds."""
+
+    step: int = 0
+    stage: int = 1
+    stage_step: int = 0
+    stage_elapsed_s: float = 0.0
+    epoch: int = 0
+    elapsed_s: float = 0.0
+
+    def advance(self, seconds: float) -> None:
+        """Count one optimiser step that took ``seconds`` of wall-clock time."""
+        self.step += 1
+        self.stage_step += 1
+        self.stage_elapsed_s += seconds
+        self.elapsed_s += seconds
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Progress:
+        return cls(**{f.name: type(getattr(cls(), f.name))(d[f.name]) for f in fields(cls) if f.name in d})
+
+
+class Precision:
+    """Mixed precision on CUDA (bfloat16 where supported, else float16 with a gradient scaler); off on CPU."""
+
+    def __init__(self, device: torch.device, enabled: bool = True):
+        self.device = device
+        self.enabled = bool(enabled) and device.type == "cuda"
+        bf16 = self.enabled and torch.cuda.is_bf16_supported()
+        self.dtype = torch.bfloat16 if bf16 else torch.float16
+        self.scaler = torch.amp.GradScaler(device.type, enabled=self.enabled and not bf16)
+
+    def autocast(self) -> contextlib.AbstractContextManager:
+        if not self.enabled:
+            return contextlib.nullcontext()
+        return torch.autocast(device_type=self.device.type, dtype=self.dtype)
+
+    def backward_and_step(self, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.step(optimizer)
+        self.scaler.update()
+
+
+def to_device(batch: dict[str, Any], device: torch.device) -> dict[str, Any]:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def check_finite(terms: dict[str, float], progress: Progress) -> None:
+    bad = [name for name, value in terms.items() if not math.isfinite(value)]
+    if bad:
+        values = ", ".join(f"{name}={terms[name]}" for name in bad)
+        raise NonFiniteLossError(
+            f"non-finite loss at step {progress.step} (stage {progress.stage}): {values}; lower --lr, "
+            "check the data for NaNs, or resume from the last checkpoint"
+        )
+
+
+def train_step(
+    model: nn.Module,
+    batch: dict[str, Any],
+    optimizer: torch.optim.Optimizer,
+    stage: int,
+    loss_config: LossConfig,
+    precision: Precision,
+    progress: Progress,
+) -> dict[str, float]:
+    """One optimiser step on one batch; returns the loss terms as floats (raises on a non-finite one)."""
+    with precision.autocast():
+        outputs = model(batch["image"])
+    terms = starmap_loss(outputs, batch["target"], batch["mask"], stage, loss_config)
+    values = dict(zip(TERM_NAMES, torch.stack([terms[n].detach() for n in TERM_NAMES]).tolist()))
+    check_finite(values, progress)
+    precision.backward_and_step(terms["total"], optimizer)
+    return values
