@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 
-.PHONY: venv vision-msgs test test-long lint samples demo soak bench data train model clean
+.PHONY: venv vision-msgs test test-long lint samples demo soak bench data train model eval-wide clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -72,6 +72,48 @@ validation accuracy well above the first's, then levelled off at its low learnin
 		--limitation "The rotation is the crop's view-frame rotation (weak perspective): objects far off the optical axis \
 of a wide-angle camera carry an extra error of up to the off-axis angle."
 
+
+## make eval-wide: the shipped model on off-centre wide-angle synthetic scenes vs centred ones (docs/perspective.md).
+## Three 600-object test sets with one seed: centred (the default generator), wide-angle centred (40-100 deg,
+## offset 0: the control) and wide-angle off-centre; the wide one is evaluated with the perspective crop (the
+## records' cameras) and with the affine crop. Reports in reports/eval_wide/. About 15 min on 2 cores.
+WIDE_DATA := data/eval_wide
+WIDE_REPORTS := reports/eval_wide
+WIDE_GEN := $(PY) -m training.synthetic.generate --train 0 --val 0 --test 600 --novel 0 --size 256 --seed 21 \
+	--workers 2 --quiet
+WIDE_EVAL := $(PY) -m training.evaluate --model $(MODEL) --split test --latency-runs 0 --no-progress
+eval-wide: venv
+	$(WIDE_GEN) --out $(WIDE_DATA)/centred
+	$(WIDE_GEN) --out $(WIDE_DATA)/wide_centred --wide-fov-deg 40 100 --wide-offset 0
+	$(WIDE_GEN) --out $(WIDE_DATA)/wide --wide-fov-deg 40 100
+	$(WIDE_EVAL) --data $(WIDE_DATA)/centred --out $(WIDE_REPORTS)/centred
+	$(WIDE_EVAL) --data $(WIDE_DATA)/wide_centred --out $(WIDE_REPORTS)/wide_centred
+	$(WIDE_EVAL) --data $(WIDE_DATA)/wide --out $(WIDE_REPORTS)/wide
+	$(WIDE_EVAL) --data $(WIDE_DATA)/wide --crop affine --out $(WIDE_REPORTS)/wide_affine
+
+## make confidence: the orientation-confidence models shipped beside the ONNX models (issue 17). Held-out renders
+## (seeds 11 and 12, never the training seed 0): the val splits fit (logistic, then isotonic + covariance, on all
+## of them), test and novel measure; figures per split in reports/confidence/ and in each JSON's info.metrics.
+.PHONY: confidence filter-eval
+CONF_DATA := data/confidence
+CONF_FIT := data/confidence_fit
+confidence: venv
+	$(PY) -m training.synthetic.generate --out $(CONF_DATA) --train 0 --val 600 --test 600 --novel 400 \
+		--size 256 --seed 11 --workers 2
+	$(PY) -m training.synthetic.generate --out $(CONF_FIT) --train 0 --val 2400 --test 0 --novel 0 \
+		--size 256 --seed 12 --workers 2
+	mkdir -p reports/confidence
+	for m in starmap_default starmap_default_int8; do \
+		$(PY) -m training.confidence_data --model starmap_ros/models/$$m.onnx --data $(CONF_FIT) $(CONF_DATA) \
+			--split val test novel --fit-splits val --calib-fraction 0 --seed 0 --out $(CONF_DATA)/$$m.npz && \
+		$(PY) -m training.calibrate --features $(CONF_DATA)/$$m.npz --out starmap_ros/models/$$m.confidence.json \
+			--plot reports/confidence/$$m.png > reports/confidence/$$m.json || exit 1; \
+	done
+
+## make filter-eval: the temporal filter (temporal_filter none vs so3) on rendered orbit and turn sequences;
+## MedErr, Acc@pi/6 and frame-to-frame jitter in reports/filter/filter.md and filter.json.
+filter-eval: venv
+	$(PY) -m training.filter_eval --out reports/filter --kinds orbit turn --seeds 0 1 2 --frames 40
 
 ## make bench: the benchmark suite; writes BENCHMARKS.md (and bench_out/benchmarks.json). With the training
 ## data present (make data) it also measures the shipped model's FP32 vs INT8 accuracy.

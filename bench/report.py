@@ -9,6 +9,7 @@ from __future__ import annotations
 from bench.machine import machine_lines
 from bench.report_sections import (
     bag_section,
+    crop_section,
     decode_section,
     fmt,
     latency_section,
@@ -98,6 +99,8 @@ def render_markdown(results: dict) -> str:
         lines += node_section(results["node_overhead"], results.get("transport_floor"))
     if results.get("decode_cost"):
         lines += decode_section(results["decode_cost"])
+    if results.get("crop_cost"):
+        lines += crop_section(results["crop_cost"])
     if results.get("bag_tools"):
         lines += bag_section(results["bag_tools"])
     if results.get("generation"):

@@ -1,4 +1,5 @@
-"""BENCHMARKS.md's per-area tables: model latency, presets, roofline, node overhead, decode cost, bag tools.
+"""BENCHMARKS.md's per-area tables: model latency, presets, roofline, node overhead, decode cost, crop cost,
+bag tools.
 
 Each ``*_section`` takes its part of the suite's results dict and returns Markdown lines; every figure is
 "median [min - max]" over the repeats of the run (``fmt``). ``bench.report`` assembles the page.
@@ -196,6 +197,31 @@ def decode_section(decode: dict) -> list[str]:
         "",
         "`StarMapPipeline.process_outputs` (peaks, lifting, pixels, template ids, similarity solve, "
         "quaternion) on synthetic trained-like outputs, per object.",
+        "",
+        *markdown_table(header, rows),
+        "",
+    ]
+
+
+CROP_CASE_NAMES = {
+    "affine": "affine (`cv2.warpAffine`)",
+    "perspective": "perspective, pinhole (`cv2.warpPerspective`)",
+    "perspective_plumb_bob": "perspective, plumb_bob (map + `cv2.remap`)",
+}
+
+
+def crop_section(crop: dict) -> list[str]:
+    """The per-crop cost of the perspective-correct crop against the affine one (``bench.crop_cost`` rows)."""
+    rows = [[r["image"], CROP_CASE_NAMES.get(r["case"], r["case"]), str(r["crop_size"]), str(r["boxes"]),
+             fmt(r["per_crop_ms"], 3), f"{r['ratio_to_affine']:.2f}x"] for r in crop["rows"]]
+    fov = {r["fov_deg"] for r in crop["rows"]}
+    header = ["Image", "Crop", "Crop px", "Boxes/frame", "ms per crop", "vs affine"]
+    return [
+        "## Crop cost: perspective-correct vs affine",
+        "",
+        "Building each box's crop and warping it into the batch, as `StarMapPipeline.prepare_crops` does "
+        f"(normalisation excluded), for a {', '.join(f'{f:g}' for f in sorted(fov))}-degree camera; the cases "
+        "interleaved on the same random boxes (`bench.crop_cost`).",
         "",
         *markdown_table(header, rows),
         "",

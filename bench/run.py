@@ -3,8 +3,8 @@
     python -m bench.run                 # full suite (~15 min on 2 cores): BENCHMARKS.md at the repo root
     python -m bench.run --quick         # seconds-long smoke run (CI): tiny preset, few repeats, <out> only
 
-Sections (``--sections``): machine, model_latency, roofline, node_overhead, decode_cost, bag_tools,
-generation, accuracy. All run in this one process, one after the other; inside a section the compared cases
+Sections (``--sections``): machine, model_latency, roofline, node_overhead, decode_cost, crop_cost,
+bag_tools, generation, accuracy. All run in this one process, one after the other; inside a section the compared cases
 are measured interleaved. A section that fails is recorded with its error (the others still run) and the
 exit status is 1.
 """
@@ -29,10 +29,12 @@ SECTIONS = (
     "roofline",
     "node_overhead",
     "decode_cost",
+    "crop_cost",
     "bag_tools",
     "generation",
     "accuracy",
 )
+MODEL_SECTIONS = ("model_latency", "roofline", "node_overhead", "decode_cost", "bag_tools")  # build bench.models
 HEAVY_GFLOP = 5.0  # presets above this many GFLOP per crop get fewer repeats (the paper preset: ~27)
 
 
@@ -46,6 +48,7 @@ class Plan:
     matmul_sizes: tuple[int, ...]
     int8_matmul_size: int
     decode_repeats: int
+    crop_sizes: tuple[tuple[int, int], ...]
     bag_frames: int
     bag_repeats: int
     generation_samples: int
@@ -62,6 +65,7 @@ def plan_for(args) -> Plan:
             matmul_sizes=(256, 512),
             int8_matmul_size=512,
             decode_repeats=20,
+            crop_sizes=((640, 480),),
             bag_frames=3,
             bag_repeats=1,
             generation_samples=2,
@@ -75,6 +79,7 @@ def plan_for(args) -> Plan:
             matmul_sizes=(1024, 2048, 3072),
             int8_matmul_size=2048,
             decode_repeats=200,
+            crop_sizes=((640, 480), (1280, 720)),
             bag_frames=40,
             bag_repeats=3,
             generation_samples=32,
@@ -165,6 +170,12 @@ def _section_decode_cost(plan: Plan, state: dict, results: dict) -> None:
     results["decode_cost"] = out
 
 
+def _section_crop_cost(plan: Plan, state: dict, results: dict) -> None:
+    from bench.crop_cost import run
+
+    results["crop_cost"] = {"rows": run(plan.crop_sizes, repeats=plan.repeats)}
+
+
 def _section_bag_tools(plan: Plan, state: dict, results: dict) -> None:
     try:
         import starmap_ros.bag.run  # noqa: F401
@@ -204,6 +215,7 @@ RUNNERS = {
     "roofline": _section_roofline,
     "node_overhead": _section_node_overhead,
     "decode_cost": _section_decode_cost,
+    "crop_cost": _section_crop_cost,
     "bag_tools": _section_bag_tools,
     "generation": _section_generation,
     "accuracy": _section_accuracy,
@@ -238,7 +250,7 @@ def run_suite(args) -> tuple[dict, list[str]]:
     }
     wanted = [s for s in SECTIONS if s in set(args.sections.split(","))] if args.sections else list(SECTIONS)
     state = {"out": out, "domain_id": args.domain_id, "errors": [], "accuracy_data": args.accuracy_data}
-    needs_models = any(s in wanted for s in SECTIONS[:5])
+    needs_models = any(s in wanted for s in MODEL_SECTIONS)
     state["models"] = build_models(plan, out / "models") if needs_models else {}
     for section in tqdm(wanted, desc="bench", unit="section"):
         section_start = time.perf_counter()
@@ -291,12 +303,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=REPO / "bench_out",
         help="folder for benchmarks.json, the built models and scratch files (default bench_out/)",
     )
-    parser.add_argument(
-        "--repeats",
-        type=int,
-        default=None,
-        help="timed rounds of the light cases (default 20, quick 3); heavy presets and batch 8 get fewer",
-    )
+    parser.add_argument("--repeats", type=int, default=None,
+                        help="timed rounds of the light cases (default 20, quick 3); heavy presets, batch 8 get fewer")
     parser.add_argument(
         "--threads",
         type=int,
@@ -307,18 +315,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--presets", default=None, help="comma-separated model presets (default cpu_small,paper; quick: tiny)"
     )
     parser.add_argument("--sections", default=None, help=f"comma-separated subset of {','.join(SECTIONS)}")
-    parser.add_argument(
-        "--domain-id",
-        type=int,
-        default=90,
-        help="ROS_DOMAIN_ID of the node-overhead run (one per preset from here; default 90)",
-    )
-    parser.add_argument(
-        "--accuracy-data",
-        type=Path,
-        default=None,
-        help="data cache with test.jsonl for the INT8 vs FP32 accuracy of the shipped model",
-    )
+    parser.add_argument("--domain-id", type=int, default=90,
+                        help="ROS_DOMAIN_ID of the node-overhead run (one per preset from here; default 90)")
+    parser.add_argument("--accuracy-data", type=Path, default=None,
+                        help="data cache with test.jsonl for the INT8 vs FP32 accuracy of the shipped model")
     parser.add_argument(
         "--markdown",
         type=Path,

@@ -12,7 +12,8 @@
     detections_type: "vision_msgs"  # vision_msgs (Detection2DArray) | box_table (PointCloud2) | none (whole image)
     sync_slop: 0.05             # s, largest image/detections stamp difference paired (0 = exact only)
     sync_queue_size: 10         # messages kept per input while waiting for a partner
-    use_camera_info: false      # subscribe camera_info for the pose position ray
+    image_transport: "raw"      # raw (sensor_msgs/Image on image) | compressed (CompressedImage on <image>/compressed)
+    use_camera_info: false      # subscribe camera_info: perspective-correct crops + the pose position ray
     diagnostics_period: 1.0     # s between /diagnostics messages
     # --- decoding (run time) ---
     peak_threshold: 0.05        # starmap value a peak must exceed (paper: 0.05)
@@ -25,6 +26,9 @@
     max_peaks: 0                # highest peaks kept per object; 0 = all
     class_names: ""             # "chair,car,...": integer class id i -> i-th category name; "" = ids are names
     object_sizes: ""            # "car=4.2,chair=0.9" metres, metric positions with use_camera_info
+    assumed_hfov_deg: 0.0       # without camera_info: assumed horizontal FOV (deg) for perspective crops; 0 = off
     # --- outputs (run time) ---
     publish_markers: false      # build ~/markers even without subscribers
     publish_debug_image: false  # build ~/debug_image even without subscribers
+    publish_tf: false           # read-only: one TF frame per object on /tf (needs tf2_msgs)
+    tf_prefix: "starmap_"       # TF frame names <tf_prefix><category>_<id or index>

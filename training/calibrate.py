@@ -182,13 +182,15 @@ def accuracy_at_coverage(confidence, errors, coverages=COVERAGES, max_error: flo
 
 
 def confidence_metrics(probabilities, errors, max_error: float = DEFAULT_MAX_ERROR, bins: int = 10) -> dict:
-    """n, positive_rate, ece (equal-count bins), auroc and acc_at_coverage {coverage: Acc} of one set."""
+    """n, positive_rate, ece (equal-count bins), auroc, acc_at_coverage {coverage: Acc} and the reliability
+    bins (``reliability_bins``) of one set."""
     p = np.asarray(probabilities, dtype=np.float64)
     labels = np.asarray(errors) < max_error
     acc = accuracy_at_coverage(p, errors, COVERAGES, max_error)
     return {"n": int(p.size), "positive_rate": float(labels.mean()), "ece": expected_calibration_error(p, labels, bins),
             "ece_bins": f"{bins} equal-count", "auroc": auroc(p, labels),
-            "acc_at_coverage": {f"{c:.1f}": float(a) for c, a in zip(COVERAGES, acc)}}
+            "acc_at_coverage": {f"{c:.1f}": float(a) for c, a in zip(COVERAGES, acc)},
+            "reliability": reliability_bins(p, labels, bins)}
 
 
 @dataclass(frozen=True)
@@ -303,12 +305,29 @@ def plot_reliability(path, probabilities, errors, max_error: float = DEFAULT_MAX
     plt.close(fig)
 
 
+def plot_groups(path, probabilities, held: CalibrationData, max_error: float, split: str) -> list[Path]:
+    """The reliability PNG of all evaluated objects at ``path`` and one per group beside it
+    (``<stem>_<group>.png``); returns the paths written."""
+    path = Path(path)
+    plot_reliability(path, probabilities, held.errors, max_error,
+                     title=f"orientation confidence on {split} (n = {len(held.errors)})")
+    paths = [path]
+    for name in [] if held.group is None else sorted(set(held.group)):
+        mask = held.group == name
+        group_path = path.with_name(f"{path.stem}_{name}{path.suffix}")
+        plot_reliability(group_path, probabilities[mask], held.errors[mask], max_error,
+                         title=f"orientation confidence on {split}, group {name} (n = {int(mask.sum())})")
+        paths.append(group_path)
+    return paths
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m training.calibrate", description=__doc__.split("\n\n")[0])
     parser.add_argument("--features", required=True, type=Path,
                         help=".npz with features, feature_names, errors (rad), split; optional error_vectors, group")
     parser.add_argument("--out", required=True, type=Path, help="model JSON to write (e.g. model_confidence.json)")
-    parser.add_argument("--plot", type=Path, default=None, help="reliability diagram PNG to write")
+    parser.add_argument("--plot", type=Path, default=None,
+                        help="reliability diagram PNG to write (plus <stem>_<group>.png per group)")
     parser.add_argument("--l2", type=float, default=1e-3, help="L2 weight of the logistic regression (default 1e-3)")
     parser.add_argument("--no-isotonic", action="store_true", help="skip the isotonic calibration step")
     parser.add_argument("--covariance-bins", type=int, default=5, help="equal-count bins of the covariance table")
@@ -329,8 +348,8 @@ def main(argv=None) -> int:
     model = ConfidenceModel(**{**model.__dict__, "info": {**model.info, "metrics": report}})
     model.save(args.out)
     if args.plot is not None:
-        plot_reliability(args.plot, probabilities, held.errors, model.max_error,
-                         title=f"orientation confidence on {report['evaluated_on']} (n = {len(held.errors)})")
+        for path in plot_groups(args.plot, probabilities, held, model.max_error, report["evaluated_on"]):
+            print(f"calibrate: wrote {path}", file=sys.stderr)
     print(json.dumps(report, indent=1))
     return 0
 

@@ -8,6 +8,11 @@ are recomputed for the virtual camera of the augmented crop's centre),
 optionally augmented (``training.augment``), normalised exactly as the runtime does
 (``starmap_ros.runtime.model_spec.ModelSpec.normalize``) and paired with its targets (``training.targets``).
 Augmentation is deterministic per (seed, epoch, index): call ``set_epoch`` at the start of every epoch.
+
+Options (all off by default, which gives today's items): ``fold_symmetry`` folds the labels of symmetric views
+(``training.symmetry_targets``); ``image_cache`` reads pre-decoded uint8 images (``training.cache_memmap``)
+instead of decoding files; ``dense`` puts CanView and depth targets on every visible surface pixel
+(``training.dense_targets``; needs a cache generated with ``--dense``).
 """
 
 from __future__ import annotations
@@ -23,7 +28,9 @@ from torch.utils.data import Dataset
 from starmap_ros.core.crop import CropMap, crop_transform_for_box, warp_crop
 from starmap_ros.core.perspective import perspective_crop_for_box, virtual_view_rotation
 from starmap_ros.runtime.model_spec import ModelSpec
+from training.dense_targets import DenseConfig, add_dense_targets
 from training.records import SampleRecord
+from training.symmetry_targets import fold_labels, record_view_symmetry
 
 from .augment import IDENTITY, AugmentConfig, apply_color, augment_rotation, augment_transform, sample_augmentation
 from .targets import TargetConfig, make_targets
@@ -55,11 +62,17 @@ class StarMapDataset(Dataset):
 
     Items are dicts: image float32 (3, S, S) normalised; target, mask float32 (5, G, G); rotation float32
     (3, 3) ground truth canonical -> view frame after augmentation; viewpoint_valid bool (False where the
-    record's viewpoint is unannotated: rotation and depth mean nothing there); index int.
+    record's viewpoint is unannotated: rotation and depth mean nothing there); index int; symmetry_order int
+    (the view's effective symmetry: 1 none, k discrete, 0 continuous; for symmetry-aware figures); fold_order
+    int (k for a discrete view when ``fold_symmetry``, else 1: the loss's per-object minimum).
     """
 
     def __init__(self, records: Sequence[SampleRecord], root: str | Path, target_config: TargetConfig,
-                 augment_config: AugmentConfig | None = None, seed: int = 0) -> None:
+                 augment_config: AugmentConfig | None = None, seed: int = 0, fold_symmetry: bool = False,
+                 image_cache=None, dense: DenseConfig | None = None) -> None:
+        self.fold_symmetry = bool(fold_symmetry)
+        self.image_cache = image_cache
+        self.dense = dense
         self.records = list(records)
         self.root = Path(root)
         self.target_config = target_config
@@ -91,7 +104,8 @@ class StarMapDataset(Dataset):
             raise IndexError(f"StarMapDataset index {index} out of range 0..{len(self.records) - 1}")
         record = self.records[index]
         cfg = self.target_config
-        image = load_rgb(self.image_path(record))
+        cached = None if self.image_cache is None else self.image_cache.get(record.image_path)
+        image = load_rgb(self.image_path(record)) if cached is None else cached
         aug = self.augmentation(index)
         if record.perspective_crop:
             base = perspective_crop_for_box(record.box, cfg.input_size, record.camera_intrinsics(), cfg.crop_scale,
@@ -106,8 +120,16 @@ class StarMapDataset(Dataset):
         arrays = record.arrays()
         viewpoint_valid = bool(record.extra.get("viewpoint_annotated", True))
         rotation, depth_px = crop_labels(record, transform)
-        target, mask = make_targets(arrays["xy"], arrays["visible"], arrays["canonical"], depth_px,
+        symmetry = record_view_symmetry(record)
+        canonical, fold_order, turn = arrays["canonical"], 1, np.eye(3)
+        if self.fold_symmetry:
+            folded, canonical, fold_order = fold_labels(rotation, canonical, symmetry)
+            turn, rotation = rotation.T @ folded, folded  # rot_z(phi): the canonical frame's turn
+        target, mask = make_targets(arrays["xy"], arrays["visible"], canonical, depth_px,
                                     transform, cfg, flip=aug.flip, depth_valid=viewpoint_valid)
+        if self.dense is not None:
+            add_dense_targets(target, mask, record, self.root, transform, rotation, turn, aug.flip, cfg,
+                              self.dense, depth_valid=viewpoint_valid)
         rotation = augment_rotation(rotation, aug)
         return {
             "image": torch.from_numpy(self.spec.normalize(crop[None])[0]),
@@ -116,4 +138,6 @@ class StarMapDataset(Dataset):
             "rotation": torch.from_numpy(rotation.astype(np.float32)),
             "viewpoint_valid": viewpoint_valid,
             "index": int(index),
+            "symmetry_order": int(symmetry.order),
+            "fold_order": int(fold_order),
         }

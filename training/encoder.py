@@ -78,6 +78,9 @@ class Lite0Config:
         if self.input_size % 32 or self.input_size != 4 * self.output_size:
             raise ValueError(f"Lite0Config: input_size {self.input_size} must be a multiple of 32 (the encoder's "
                              f"stride) and 4 x output_size {self.output_size}")
+        if not isinstance(self.skips, bool) or not isinstance(self.pretrained, bool):
+            raise ValueError(f"Lite0Config: skips and pretrained must be booleans, got {self.skips!r}, "
+                             f"{self.pretrained!r}")
         if len(self.decoder_widths) != 3:
             raise ValueError(f"Lite0Config.decoder_widths: 3 widths (strides 16, 8, 4), got {self.decoder_widths}")
         for name in ("early_stages", "frozen_stages"):

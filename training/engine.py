@@ -286,7 +286,7 @@ class Curriculum:
         self._fraction = self.stage_fraction()
         lr = self.learning_rate(progress)
         for group in self.parts.optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group.get("lr_scale", 1.0)  # encoder stages keep their ratio (encoder.param_groups)
         if self.settings.val_every > 0 and progress.step % self.settings.val_every == 0:
             self.validate()
         if time.monotonic() - self.last_save >= 60.0 * self.settings.checkpoint_minutes:

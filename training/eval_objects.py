@@ -7,8 +7,22 @@ decode identically. The ground-truth ablation (paper Table 4) writes target chan
 decodes it again with ``process_outputs``. A box the pipeline rejects (too small, outside the image) gets no
 crop: the object counts as a failure (no estimate, no keypoints), as it would on the robot.
 
+Crops (``EvalConfig.crop``): "record" (default) cuts each record's own crop, as the node does with the same
+camera: the perspective crop (``core.perspective``, the record's ``camera_intrinsics()``) for a perspective
+record (``SampleRecord.perspective_crop``: the synthetic wide-camera option), the affine crop for every other
+one (the default synthetic scenes, Pascal3D+ / ObjectNet3D, whose convention already looks along the object's
+ray). "affine" cuts the affine crop for every record, the node without CameraInfo: on perspective records it
+shows the error the perspective crop removes.
+
+Frames: the rotation error compares the pipeline's ``rotation_optical`` (always the real camera's optical
+frame, R_v^T applied for a perspective crop) with the ground truth in the real camera's optical frame
+(``D @ SampleRecord.camera_rotation()``, D = diag(1, -1, -1)): like with like for both crops. For a record
+that is not a perspective one this is the same angle as view frame against ``rotation()``.
+
 Per object: rotation errors (radians, geodesic; None = no estimate) per ablation variant and solver, PCK
-counts with learned and oracle ids, and the channel samples of ``training.channel_errors``.
+counts with learned and oracle ids, the channel samples of ``training.channel_errors``, the crop cut and the
+off-axis angle (degrees between the real optical axis and the box-centre ray; None without a calibrated
+camera).
 """
 
 from __future__ import annotations
@@ -20,9 +34,11 @@ from typing import Any
 import numpy as np
 
 from starmap_ros.core.boxes import Boxes
-from starmap_ros.core.geometry import rotation_error
+from starmap_ros.core.geometry import rotation_error, view_to_optical
+from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.keypoint_ids import Template
 from starmap_ros.core.metrics import pck_learned, pck_oracle
+from starmap_ros.core.perspective import virtual_camera_rotation
 from starmap_ros.core.viewpoint import METHODS
 from starmap_ros.runtime.model_spec import ModelSpec
 from starmap_ros.runtime.pipeline import (
@@ -34,7 +50,7 @@ from starmap_ros.runtime.pipeline import (
     StarMapPipeline,
 )
 from training.channel_errors import channel_samples
-from training.dataset import load_rgb
+from training.dataset import crop_labels, load_rgb
 from training.records import SampleRecord
 from training.targets import TargetConfig, make_targets
 
@@ -46,13 +62,15 @@ VARIANT_CHANNELS: dict[str, tuple[int, ...]] = {
     "gt_starmap_depth": (0, 4),
     "gt_all": (0, 1, 2, 3, 4),
 }
+CROP_MODES = ("record", "affine")  # EvalConfig.crop (module docstring)
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     """threshold: starmap peak threshold; alpha: PCK fraction of the box size; batch_size: crops per call;
     flip_test: average with the mirrored crop; min_keypoints: peaks a viewpoint needs; crop_scale: crop side /
-    longer box side; sigma: ground-truth starmap Gaussian (output-grid px) of the ablation (use the training one).
+    longer box side; sigma: ground-truth starmap Gaussian (output-grid px) of the ablation (use the training one);
+    crop: "record" (each record's own crop: perspective for perspective records) or "affine" (module docstring).
     """
 
     threshold: float = 0.05
@@ -62,10 +80,13 @@ class EvalConfig:
     min_keypoints: int = 3
     crop_scale: float = 1.5
     sigma: float = 1.75
+    crop: str = "record"
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.threshold < 1.0 and 0.0 < self.alpha <= 1.0 and self.batch_size >= 1):
             raise ValueError(f"EvalConfig: need 0 <= threshold < 1, 0 < alpha <= 1, batch_size >= 1: {self}")
+        if self.crop not in CROP_MODES:
+            raise ValueError(f"EvalConfig: crop must be one of {CROP_MODES}, got {self.crop!r}")
 
     def decode_config(self, solver: str = "depth") -> DecodeConfig:
         """The node's DecodeConfig with this evaluation's threshold, crop scale and minimum keypoints."""
@@ -110,19 +131,51 @@ class PreparedRecord:
         return len(self.crops.transforms) == 1
 
 
+def record_intrinsics(record: SampleRecord, config: EvalConfig) -> PinholeIntrinsics | None:
+    """The camera to cut ``record``'s crop with: its intrinsics for a perspective record in "record" mode
+    (the node with that camera's CameraInfo), else None (the affine crop)."""
+    return record.camera_intrinsics() if config.crop == "record" and record.perspective_crop else None
+
+
+def crop_ground_truth(record: SampleRecord, transform) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation (3, 3, canonical -> view frame of the crop's camera) and keypoint depths (K,, image px) that
+    ``transform`` shows, for the ablation's targets. A perspective record under an affine crop is seen by the
+    real camera: ``camera_rotation()``, depths at the centre's real optical z (the virtual distance times the
+    cosine of the off-axis angle, R_v[2, 2]); otherwise ``dataset.crop_labels``."""
+    virtual = record.virtual_rotation()
+    if virtual is None or transform.virtual_rotation is not None:
+        return crop_labels(record, transform)
+    rotation = record.camera_rotation()
+    distance = record.viewpoint.distance * float(virtual[2, 2])
+    return rotation, (record.arrays()["canonical"] @ rotation.T)[:, 2] * record.viewpoint.focal / distance
+
+
+def off_axis_deg(record: SampleRecord) -> float | None:
+    """Degrees between the real optical axis and the ray through the box centre, for a record with a calibrated
+    camera (perspective records); None otherwise."""
+    if not record.perspective_crop:
+        return None
+    camera = record.camera_intrinsics()
+    x0, y0, x1, y1 = record.box
+    centre = camera.undistort_pixels([((x0 + x1) / 2.0, (y0 + y1) / 2.0)])[0]
+    return float(np.rad2deg(np.arccos(np.clip(virtual_camera_rotation(camera, centre)[2, 2], -1.0, 1.0))))
+
+
 def prepare_record(pipeline: StarMapPipeline, record: SampleRecord, root: str, config: EvalConfig
                    ) -> PreparedRecord:
-    """Crop the record's box as the node does (class id = the record's category) and build its targets."""
+    """Crop the record's box as the node does (class id = the record's category; the record's camera for a
+    perspective crop, ``record_intrinsics``) and build its targets."""
     path = record.image_path if os.path.isabs(record.image_path) else os.path.join(root, record.image_path)
     boxes = Boxes(np.asarray(record.box, dtype=np.float64)[None], np.ones(1), (record.category,))
-    crops = pipeline.prepare_crops(load_rgb(path), boxes)
+    crops = pipeline.prepare_crops(load_rgb(path), boxes, intrinsics=record_intrinsics(record, config))
     if not crops.transforms:
         return PreparedRecord(record, crops, None, None)
     arrays = record.arrays()
     spec = pipeline.spec
     target_config = TargetConfig(spec.input_size, spec.output_size, config.sigma, config.crop_scale)
+    _, depth_px = crop_ground_truth(record, crops.transforms[0])
     target, mask = make_targets(
-        arrays["xy"], arrays["visible"], arrays["canonical"], arrays["depth_px"], crops.transforms[0], target_config,
+        arrays["xy"], arrays["visible"], arrays["canonical"], depth_px, crops.transforms[0], target_config,
         depth_valid=bool(record.extra.get("viewpoint_annotated", True)),
     )
     return PreparedRecord(record, crops, target, mask)
@@ -177,6 +230,13 @@ def keypoint_counts(found: ObjectResult | None, record: SampleRecord, template: 
     return {"learned": None if learned is None else list(learned), "oracle": list(oracle)}
 
 
+def crop_kind(prepared: PreparedRecord) -> str | None:
+    """"perspective" or "affine": the crop the pipeline cut for the record; None for a rejected box."""
+    if not prepared.has_crop:
+        return None
+    return "affine" if prepared.crops.transforms[0].virtual_rotation is None else "perspective"
+
+
 def object_figures(prepared: PreparedRecord, output: np.ndarray | None, decoded: dict[str, ObjectResult] | None,
                    template: Template | None, alpha: float) -> dict[str, Any]:
     """All figures of one object: errors per "variant/solver" key, PCK counts, channel samples, status.
@@ -184,12 +244,12 @@ def object_figures(prepared: PreparedRecord, output: np.ndarray | None, decoded:
     output (5, G, G) and decoded (key -> the object's result) are None for a rejected box."""
     record = prepared.record
     keys = [f"{variant}/{method}" for variant in VARIANT_CHANNELS for method in METHODS]
-    gt_rotation = record.rotation()
+    gt_optical = view_to_optical(record.camera_rotation())  # the real camera, as rotation_optical (module doc)
     errors = {}
     for key in keys:
         result = None if decoded is None else decoded[key]
-        has = result is not None and result.rotation_view is not None
-        errors[key] = float(rotation_error(result.rotation_view, gt_rotation)) if has else None
+        has = result is not None and result.rotation_optical is not None
+        errors[key] = float(rotation_error(result.rotation_optical, gt_optical)) if has else None
     found = None if decoded is None else decoded["predicted/depth"]
     channels = {"gt": [], "pred": []} if output is None else channel_samples(output, prepared.target, prepared.mask)
     status = found.status if found is not None else REJECTED_PREFIX + ", ".join(prepared.crops.rejected.values())
@@ -201,6 +261,8 @@ def object_figures(prepared: PreparedRecord, output: np.ndarray | None, decoded:
         "pck": keypoint_counts(found, record, template, alpha),
         "channels": channels,
         "viewpoint_valid": bool(record.extra.get("viewpoint_annotated", True)),
+        "crop": crop_kind(prepared),
+        "off_axis_deg": off_axis_deg(record),
     }
 
 

@@ -16,6 +16,7 @@ import numpy as np
 
 from starmap_ros.core.tables import markdown_table
 from starmap_ros.core.viewpoint import METHODS
+from training.confidence_report import confidence_lines, confidence_model_info, write_confidence_plots
 
 VARIANT_LABELS = {
     "predicted": "predicted (no GT)",
@@ -99,6 +100,19 @@ def channel_table_lines(split: dict[str, Any]) -> list[str]:
             "std (correlation near 0) means that channel is not learned.", "", *markdown_table(header, rows), ""]
 
 
+def perspective_table_lines(split: dict[str, Any], config: dict[str, Any]) -> list[str]:
+    """The crops cut and the depth solver's metrics by off-axis angle (absent without calibrated cameras)."""
+    crops, off_axis = split.get("crops", {}), split.get("off_axis")
+    if not off_axis:
+        return []
+    header = ["off-axis angle (deg)", "n", "failed", "MedErr", "Acc@pi/6", "Acc@pi/18", "MedErr (paper)"]
+    rows = [[name, str(m["n"]), str(m["n_failed"]), *_rotation_cells(m)] for name, m in off_axis.items()]
+    return ["### Viewpoint by off-axis angle (predicted, depth solver)", "",
+            f"Crop mode `{config.get('crop', 'record')}`: {crops.get('perspective', 0)} perspective and "
+            f"{crops.get('affine', 0)} affine crops; errors in the real camera's optical frame; off-axis = angle "
+            "between the optical axis and the box-centre ray.", "", *markdown_table(header, rows), ""]
+
+
 def markdown(report: dict[str, Any]) -> str:
     config = report["config"]
     lines = [
@@ -135,7 +149,9 @@ def markdown(report: dict[str, Any]) -> str:
             *ablation_table_lines(split),
             "",
             *channel_table_lines(split),
+            *perspective_table_lines(split, config),
         ]
+    lines += confidence_lines(confidence_model_info(report.get("model")))
     return "\n".join(lines)
 
 
@@ -194,4 +210,5 @@ def write_report(report: dict[str, Any], objects_by_split: dict[str, list[dict]]
             for o in objects:
                 f.write(json.dumps(_json_safe({"split": split, **o})) + "\n")
     files["plots"] = write_plots(report, objects_by_split, out_dir)
+    files["plots"] += write_confidence_plots(confidence_model_info(report.get("model")), out_dir)
     return files

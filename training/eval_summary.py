@@ -3,7 +3,9 @@
 Rotation errors are radians in, degrees out (``starmap_ros.core.metrics.rotation_metrics``); objects without
 an annotated viewpoint are left out of the rotation figures. "overall" pools the objects of a split, "mean"
 averages the per-category figures (``core.metrics.category_mean``, the paper's mean column). PCK sums the
-(correct, total) counts per category (``core.metrics.pck_table``).
+(correct, total) counts per category (``core.metrics.pck_table``). Splits whose records carry a calibrated
+camera (perspective records) add the rotation metrics by off-axis angle (``OFF_AXIS_BINS_DEG``, degrees between
+the optical axis and the box-centre ray).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from training.channel_errors import channel_error_summary
 from training.eval_objects import VARIANT_CHANNELS
 
 MEAN_KEYS = ("med_err_deg", "acc_pi6", "acc_pi18", "med_err_deg_paper")
+OFF_AXIS_BINS_DEG = (0.0, 10.0, 20.0, 30.0, 180.0)  # edges of the off-axis table's rows, degrees
 
 
 def rotation_summary(objects: list[dict], key: str) -> dict[str, dict[str, float]]:
@@ -27,6 +30,24 @@ def rotation_summary(objects: list[dict], key: str) -> dict[str, dict[str, float
     categories = np.array([o["category"] for o in valid])
     per_category = {c: rotation_metrics(errors[categories == c]) for c in sorted(set(categories.tolist()))}
     return {**per_category, "mean": category_mean(per_category, MEAN_KEYS), "overall": rotation_metrics(errors)}
+
+
+def off_axis_summary(objects: list[dict], key: str) -> dict[str, dict[str, float]]:
+    """Rotation metrics of one variant/solver per off-axis bin ("0-10", ..., "30+" degrees); empty when no
+    object has an off-axis angle (no calibrated camera)."""
+    valid = [o for o in objects if o["viewpoint_valid"] and o.get("off_axis_deg") is not None]
+    if not valid:
+        return {}
+    angles = np.array([o["off_axis_deg"] for o in valid], dtype=float)
+    errors = np.array([np.nan if o["errors"][key] is None else o["errors"][key] for o in valid], dtype=float)
+    table = {}
+    edges = OFF_AXIS_BINS_DEG
+    for low, high in zip(edges[:-1], edges[1:]):
+        inside = (angles >= low) & (angles < high)
+        if inside.any():
+            name = f"{low:g}+" if high == edges[-1] else f"{low:g}-{high:g}"
+            table[name] = rotation_metrics(errors[inside])
+    return table
 
 
 def pck_summary(objects: list[dict]) -> dict[str, dict[str, float]]:
@@ -53,4 +74,6 @@ def summarize(objects: list[dict]) -> dict[str, Any]:
         "rotation": {key: rotation_summary(objects, key) for key in keys},
         "pck": pck_summary(objects),
         "channels": channel_error_summary(objects),
+        "crops": {kind: sum(1 for o in objects if o.get("crop") == kind) for kind in ("perspective", "affine")},
+        "off_axis": off_axis_summary(objects, "predicted/depth"),
     }

@@ -17,6 +17,11 @@ checkpoint with ``--checkpoint``), and its decoding, viewpoint solve and keypoin
 - channel errors: RMSE and correlation of canview x/y/z and depth at the ground-truth keypoint cells
   (``training.channel_errors``), which tell which channel limits the viewpoint.
 
+Crops: each record's own (``--crop record``, default): the perspective crop with the record's camera for the
+synthetic wide-camera records, the affine crop for the others (Pascal3D+ / ObjectNet3D keep theirs); ``--crop
+affine`` cuts the affine crop for all, as the node without CameraInfo. Rotation errors are measured in the real
+camera's optical frame (``training.eval_objects``); splits with perspective records add a table by off-axis angle.
+
 ``--flip-test`` averages each output with that of the mirrored crop (mirrored back, canview x negated).
 Written to ``--out``: ``report.md``, ``report.json``, ``objects.jsonl`` (per-object errors) and PNG plots.
 """
@@ -35,7 +40,7 @@ import numpy as np
 
 from starmap_ros.core.keypoint_ids import Template, load_templates, templates_from_json
 from starmap_ros.runtime.model_spec import ModelSpec
-from training.eval_objects import EvalConfig, evaluate_records
+from training.eval_objects import CROP_MODES, EvalConfig, evaluate_records
 from training.eval_summary import summarize
 from training.records import read_records
 from training.train import target_sigma
@@ -123,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threshold", type=float, default=0.05, help="starmap peak threshold")
     p.add_argument("--alpha", type=float, default=0.1, help="PCK threshold as a fraction of max(h, w) of the box")
     p.add_argument("--flip-test", action="store_true", help="average with the horizontally mirrored crop")
+    p.add_argument("--crop", choices=CROP_MODES, default="record",
+                   help="record: each record's own crop (perspective with the record's camera for wide-camera "
+                        "records, affine otherwise); affine: the affine crop for all (the node without CameraInfo)")
     p.add_argument("--max-objects", type=int, default=None, help="evaluate only the first N objects per split")
     p.add_argument("--latency-runs", type=int, default=30, help="batch-1 timing runs (0: skip)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -142,6 +150,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         alpha=args.alpha,
         batch_size=args.batch_size,
         flip_test=args.flip_test,
+        crop=args.crop,
         sigma=target_sigma(trained_sigma, spec.output_size),
     )
     templates, templates_source = resolve_templates(args, spec)

@@ -12,6 +12,12 @@ Terms, each summed over the stacks (intermediate supervision):
 - ``depth``: the same for channel 4 (crop-side units);
 - ``total``: the weighted sum of the terms that the curriculum stage enables.
 
+Symmetry (``fold_order``, (N,) ints, optional): for an object with a discrete k-fold symmetry about its canonical
+up axis (k = 2 or 4; 1 = none) the canview error is the per-object minimum over the k equivalent targets, the
+target's canonical xy turned by 2 pi j / k about z (the NOCS recipe; never a per-pixel minimum), so any of the k
+equivalent answers costs the same. The normalisation (masked elements of the batch) is unchanged, so with every
+order 1 the term is exactly today's.
+
 Curriculum (``STAGE_TERMS``): stage 1 trains the starmap only, stage 2 adds canview, stage 3 adds depth.
 Defaults (``LossConfig``): every weight 1.0. The masked terms are means over keypoint pixels, not over the
 whole grid, so they stay on the scale of the starmap term whatever the grid size.
@@ -65,12 +71,39 @@ def _masked_mean(output: torch.Tensor, target: torch.Tensor, mask: torch.Tensor)
     return squared.sum() / mask.sum().clamp(min=1.0)
 
 
-def stack_terms(output: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> dict[str, torch.Tensor]:
-    """The three terms of one stack's (N, 5, G, G) output; float32 even when the output is half precision."""
+MAX_FOLD = 4  # the largest discrete order; candidates j = 0..3 cover k = 1, 2 and 4 (repeats are harmless)
+
+
+def symmetric_canview_error(output: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+                            fold_order: torch.Tensor) -> torch.Tensor:
+    """Canview term (scalar) with the per-object minimum over each object's k equivalent targets.
+
+    output, target, mask (N, 3, G, G) canview channels; fold_order (N,) ints in {1, 2, 4}. Candidate j turns the
+    target's (x, y) by 2 pi j / k_n about z (x' = c x - s y, y' = s x + c y); z is unchanged.
+    """
+    order = fold_order.to(output.device).float().clamp(min=1.0).view(-1, 1)  # (N, 1)
+    angles = 2.0 * torch.pi * torch.arange(MAX_FOLD, device=output.device).float().view(1, -1) / order
+    c, s = torch.cos(angles)[:, :, None, None], torch.sin(angles)[:, :, None, None]  # (N, J, 1, 1)
+    x, y, z = target[:, 0:1], target[:, 1:2], target[:, 2:3]  # (N, 1, G, G)
+    error_z = ((output[:, 2:3] - z) ** 2 * mask[:, 2:3]).sum(dim=(1, 2, 3))  # (N,) the same for every j
+    error_xy = (((output[:, 0:1] - (c * x - s * y)) ** 2 * mask[:, 0:1]
+                 + (output[:, 1:2] - (s * x + c * y)) ** 2 * mask[:, 1:2]).sum(dim=(2, 3)))  # (N, J)
+    per_object = error_xy.min(dim=1).values + error_z
+    return per_object.sum() / mask.sum().clamp(min=1.0)
+
+
+def stack_terms(output: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+                fold_order: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """The three terms of one stack's (N, 5, G, G) output; float32 even when the output is half precision.
+    ``fold_order`` (N,): each object's discrete symmetry order for the canview minimum (None: all 1)."""
     output, target, mask = output.float(), target.float(), mask.float()
+    if fold_order is None or not bool((fold_order > 1).any()):
+        canview = _masked_mean(output[:, 1:4], target[:, 1:4], mask[:, 1:4])
+    else:
+        canview = symmetric_canview_error(output[:, 1:4], target[:, 1:4], mask[:, 1:4], fold_order)
     return {
         "starmap": torch.mean((output[:, 0] - target[:, 0]) ** 2),
-        "canview": _masked_mean(output[:, 1:4], target[:, 1:4], mask[:, 1:4]),
+        "canview": canview,
         "depth": _masked_mean(output[:, 4], target[:, 4], mask[:, 4]),
     }
 
@@ -81,8 +114,10 @@ def starmap_loss(
     mask: torch.Tensor,
     stage: int,
     config: LossConfig = LossConfig(),
+    fold_order: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
-    """Loss terms summed over the stacks' outputs; ``total`` carries the gradient, the others are for logs."""
+    """Loss terms summed over the stacks' outputs; ``total`` carries the gradient, the others are for logs.
+    ``fold_order`` (N,) optional: each object's discrete symmetry order (module docstring)."""
     check_stage(stage)
     if not outputs:
         raise ValueError("starmap_loss: outputs is an empty list; pass the model's per-stack outputs")
@@ -93,7 +128,7 @@ def starmap_loss(
         )
     sums = {name: outputs[0].new_zeros((), dtype=torch.float32) for name in TERM_CHANNELS}
     for output in outputs:
-        for name, value in stack_terms(output, target, mask).items():
+        for name, value in stack_terms(output, target, mask, fold_order).items():
             sums[name] = sums[name] + value
     total = sum(config.weight(name) * sums[name] for name in STAGE_TERMS[stage])
     terms = {name: value.detach() for name, value in sums.items()}

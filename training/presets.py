@@ -1,8 +1,9 @@
 """Named model configs (preset name -> config) and a tool that prints their cost.
 
-Each preset is a config of a network family in ``training.model`` (today the stacked Hourglass,
-``training.hourglass.HourglassConfig``, whose docstring gives the units: sizes in pixels, ``input_size`` the
-crop side, ``output_size`` the output grid side = ``input_size / 4``, ``depth`` the down-sampling levels).
+Each preset is a config of a network family in ``training.model``: the stacked Hourglass
+(``training.hourglass.HourglassConfig``, whose docstring gives the units: sizes in pixels, ``input_size`` the
+crop side, ``output_size`` the output grid side = ``input_size / 4``, ``depth`` the down-sampling levels) or
+StarMap on the ImageNet-pretrained EfficientNet-Lite0 encoder (``training.encoder.Lite0Config``).
 
 Presets (parameters and GFLOP per crop, counted by ``python -m training.presets``, 1 multiply-add = 2 FLOP):
 
@@ -11,6 +12,9 @@ Presets (parameters and GFLOP per crop, counted by ``python -m training.presets`
 - ``cpu_small``: 2 stacks x 64 features, 1 module per level, depth 4, 128 -> 32 (the CPU default). Depth 4
   takes the 32-grid down to 2x2, so the lowest level sees the whole crop, as the paper's 4x4 level does.
 - ``tiny``: 1 stack x 16 features, depth 2, 64 -> 16; for tests only.
+- ``lite0_128``: pretrained Lite0 encoder, SimpleBaseline decoder (128, 64, 64) with stride-16/8/4 skips,
+  128 -> 32; the stem and first two MBConv stages train at 0.1 x the learning rate.
+- ``lite0_256``: the same at 256 -> 64.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import time
 
 import torch
 
-from training.model import HourglassConfig, ModelConfig, build_model, count_flops, count_parameters
+from training.model import HourglassConfig, Lite0Config, ModelConfig, build_model, count_flops, count_parameters
 
 PRESETS: dict[str, ModelConfig] = {
     "paper": HourglassConfig(num_stacks=2, features=256, modules_per_level=2, depth=4, input_size=256,
@@ -30,6 +34,8 @@ PRESETS: dict[str, ModelConfig] = {
     "cpu_small": HourglassConfig(num_stacks=2, features=64, modules_per_level=1, depth=4, input_size=128,
                                  output_size=32),
     "tiny": HourglassConfig(num_stacks=1, features=16, modules_per_level=1, depth=2, input_size=64, output_size=16),
+    "lite0_128": Lite0Config(input_size=128, output_size=32),
+    "lite0_256": Lite0Config(input_size=256, output_size=64),
 }
 
 

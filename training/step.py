@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import torch
 from torch import nn
 
+from training.cpu_features import bf16_flags, read_cpu_flags
 from training.losses import TERM_NAMES, LossConfig, starmap_loss
 
 
@@ -48,14 +50,28 @@ class Progress:
         return cls(**{f.name: type(getattr(cls(), f.name))(d[f.name]) for f in fields(cls) if f.name in d})
 
 
-class Precision:
-    """Mixed precision on CUDA (bfloat16 where supported, else float16 with a gradient scaler); off on CPU."""
+CPU_BF16_MODES = ("auto", "off")
 
-    def __init__(self, device: torch.device, enabled: bool = True):
+
+class Precision:
+    """Mixed precision: on CUDA bfloat16 where supported, else float16 with a gradient scaler; on a CPU bfloat16
+    autocast only with ``cpu_bf16="auto"`` and a CPU that reports AMX or AVX512-BF16
+    (``training.cpu_features``), float32 otherwise. ``path`` names the one that runs (for the run's log)."""
+
+    def __init__(self, device: torch.device, enabled: bool = True, cpu_bf16: str = "off",
+                 read_flags: Callable[[], frozenset[str]] = read_cpu_flags):
+        if cpu_bf16 not in CPU_BF16_MODES:
+            raise ValueError(f"cpu_bf16 must be one of {CPU_BF16_MODES}, got {cpu_bf16!r}")
         self.device = device
-        self.enabled = bool(enabled) and device.type == "cuda"
-        bf16 = self.enabled and torch.cuda.is_bf16_supported()
-        self.dtype = torch.bfloat16 if bf16 else torch.float16
+        if device.type == "cuda":
+            self.enabled = bool(enabled)
+            bf16 = self.enabled and torch.cuda.is_bf16_supported()
+            self.dtype = torch.bfloat16 if bf16 else torch.float16
+            self.path = f"cuda {'bfloat16' if bf16 else 'float16'}" if self.enabled else "cuda float32"
+        else:
+            flags = bf16_flags(read_flags) if enabled and cpu_bf16 == "auto" else ()
+            self.enabled, bf16, self.dtype = bool(flags), bool(flags), torch.bfloat16
+            self.path = f"cpu bfloat16 ({'+'.join(flags)})" if flags else "cpu float32"
         self.scaler = torch.amp.GradScaler(device.type, enabled=self.enabled and not bf16)
 
     def autocast(self) -> contextlib.AbstractContextManager:
@@ -96,7 +112,7 @@ def train_step(
     """One optimiser step on one batch; returns the loss terms as floats (raises on a non-finite one)."""
     with precision.autocast():
         outputs = model(batch["image"])
-    terms = starmap_loss(outputs, batch["target"], batch["mask"], stage, loss_config)
+    terms = starmap_loss(outputs, batch["target"], batch["mask"], stage, loss_config, batch.get("fold_order"))
     values = dict(zip(TERM_NAMES, torch.stack([terms[n].detach() for n in TERM_NAMES]).tolist()))
     check_finite(values, progress)
     precision.backward_and_step(terms["total"], optimizer)

@@ -35,6 +35,7 @@ from training.augment import AugmentConfig
 from training.checkpoint import load_checkpoint
 from training.dataset import StarMapDataset
 from training.distributed import Distributed, setup_distributed, teardown_distributed, wrap_model
+from training.encoder import Lite0Config, param_groups
 from training.engine import NUM_STAGES, Curriculum, LoopSettings, StageBudget, TrainingRun
 from training.losses import LossConfig
 from training.model import ModelConfig, build_model, config_from_dict
@@ -114,6 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--lr-drop-factor (default: never)",
     )
     p.add_argument("--lr-drop-factor", type=float, default=0.1, help="learning-rate multiplier of --lr-drop-at")
+    p.add_argument(
+        "--encoder-lr-scale",
+        type=float,
+        default=None,
+        help="learning-rate multiplier of the early pretrained-encoder stages (lite0_* presets only; default: the "
+        "preset's early_lr_scale, 0.1); e.g. 1.0 trains the whole encoder at --lr",
+    )
     p.add_argument("--starmap-weight", type=float, default=1.0, help="weight of the starmap loss term")
     p.add_argument("--canview-weight", type=float, default=1.0, help="weight of the canview loss term")
     p.add_argument("--sigma", type=float, default=None,
@@ -252,7 +260,7 @@ def build_run(args: argparse.Namespace, ddp: Distributed, device: torch.device) 
     torch.manual_seed(args.seed)
     bare = build_model(config).to(device)
     model = wrap_model(bare, ddp, device)
-    optimizer = torch.optim.RMSprop(bare.parameters(), lr=args.lr)
+    optimizer = torch.optim.RMSprop(param_groups(bare, args.lr, args.encoder_lr_scale), lr=args.lr)
     train_loader, val_loader, sampler = build_loaders(args, config, ddp)
     progress, metrics = starting_point(args, bare, optimizer, config)
     run = TrainingRun(
@@ -289,6 +297,12 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise SystemExit("--resume continues a run, --init-from starts a new one from its weights: pass one")
     if args.start_stage > 1 and not args.init_from:
         raise SystemExit(f"--start-stage {args.start_stage} skips stages: pass --init-from with a trained checkpoint")
+    if args.encoder_lr_scale is not None:
+        if not isinstance(get_preset(args.preset), Lite0Config):
+            raise SystemExit(f"--encoder-lr-scale applies to presets with a pretrained encoder (lite0_*), "
+                             f"not {args.preset!r}")
+        if not args.encoder_lr_scale > 0:
+            raise SystemExit(f"--encoder-lr-scale must be > 0, got {args.encoder_lr_scale}")
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:

@@ -38,6 +38,10 @@ def _add_input_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--camera-info-topic", default=None,
                         help="sensor_msgs/CameraInfo topic for pose positions (read when given or when "
                              "use_camera_info is true)")
+    parser.add_argument("--live-sync", action="store_true",
+                        help="pair images and detections as the live node does (its synchroniser, in log-time "
+                             "order: a late detections message is dropped as stale) instead of by stamp across "
+                             "the whole bag")
     parser.add_argument("--model", default=None, help="ONNX model; default: the parameter model_path")
     parser.add_argument("--threads", type=int, default=None, help="ONNX Runtime threads; default: parameter")
     parser.add_argument("--allow-truncated", action="store_true",
@@ -107,7 +111,8 @@ def _run(args) -> int:
 
     options = RunOptions(args.image_topic, args.detections_topic, args.camera_info_topic, args.storage,
                          args.model, args.threads, overwrite=args.overwrite,
-                         allow_truncated=args.allow_truncated, progress=not args.quiet)
+                         allow_truncated=args.allow_truncated, progress=not args.quiet,
+                         live_sync=args.live_sync)
     summary = run_bag(args.bag, args.out, args.params, options)
     print(format_summary(summary, args.out))
     return 0
@@ -143,7 +148,7 @@ def _tune(args) -> int:
 
     options = RunOptions(args.image_topic, args.detections_topic, args.camera_info_topic, model=args.model,
                          threads=args.threads, overwrite=args.overwrite, allow_truncated=args.allow_truncated,
-                         progress=not args.quiet)
+                         progress=not args.quiet, live_sync=args.live_sync)
     result = tune_bag(args.bag, args.gt, args.param, args.metric, args.out, args.params, options,
                       _gt_topics(args), args.cache, plots=not args.no_plots)
     print(format_sweep(result, args.out))

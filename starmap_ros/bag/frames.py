@@ -1,9 +1,16 @@
 """Frames of a bag as the node would see them: input topics, the node's input gate, per-frame accounting.
 
-Messages are taken in bag (log-time) order through the node's own ``InputGate`` (stamp checks, pairing with
-``sync_slop`` / ``sync_queue_size``, jump reset; ``runtime.input_gate``), so a bag replayed offline is gated
-and paired exactly as it would be live when messages arrive in recorded order. The gate's clock is each
-message's bag receive time. Every image message ends up in ``FrameAccounting``: yielded as a ``Frame`` (the
+Pairing, through the node's own ``InputGate`` (stamp checks; ``runtime.input_gate``), in one of two modes:
+- offline (default): every detections message of the bag is indexed first (``StampIndexPairing``), then each
+  image is paired with the detections message of exactly its stamp, else the nearest within ``sync_slop``,
+  whatever the log order (a slow detector, messages written out of log-time order);
+- ``live_sync`` (``--live-sync``): messages in bag (log-time) order through the node's synchroniser
+  (``sync_slop`` / ``sync_queue_size``, jump reset), so a bag replayed offline is paired exactly as the node
+  would pair it live when messages arrive in recorded order (a late detections message is dropped as stale).
+The gate's clock is each message's bag receive time. Camera: ``ros.camera.CameraSource``, the node's code,
+with the bag's CameraInfo (latest before each image in log order) and ``assumed_hfov_deg``; a CameraInfo that
+cannot be used is counted in ``accounting.camera`` (``camera_info_fallback_<reason>``) and the frame gets the
+affine crop. Every image message ends up in ``FrameAccounting``: yielded as a ``Frame`` (the
 caller then counts it processed, or skipped for ``no_detections`` / ``decode_error:*``) or skipped here,
 with the reason counted:
 - ``bad_image:<what>``: not deserialisable, or an encoding / geometry the node rejects;
@@ -35,6 +42,8 @@ from starmap_ros.bag.reader import (
     select_detections_topic,
 )
 from starmap_ros.core.boxes import Boxes
+from starmap_ros.core.intrinsics import PinholeIntrinsics
+from starmap_ros.ros.camera import FALLBACK_PREFIX, CameraSource
 from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
 from starmap_ros.ros.image_codec import ImageConversionError, compressed_image_to_array, image_to_array
 from starmap_ros.ros.result_messages import PinholeCamera
@@ -82,7 +91,8 @@ def choose_inputs(reader: BagReader, settings, image_topic: str | None = None,
 class Frame:
     """One paired image. index: position of the image in the bag's image topic; stamp_ns: its header stamp;
     log_time_ns: its bag time; header: its (rosbags) header; image: RGB uint8 (H, W, 3); boxes: Boxes, or
-    None in whole-image mode; camera: the intrinsics for pose positions."""
+    None in whole-image mode; camera: the intrinsics for pose positions; intrinsics: those for perspective
+    crops (None = affine crop; ``StarMapPipeline.process(..., intrinsics=frame.intrinsics)``)."""
 
     index: int
     stamp_ns: int
@@ -91,6 +101,7 @@ class Frame:
     image: np.ndarray
     boxes: Boxes | None
     camera: PinholeCamera
+    intrinsics: PinholeIntrinsics | None = None
 
 
 @dataclass
@@ -106,6 +117,7 @@ class FrameAccounting:
     detection_messages: int = 0
     bad_detection_messages: int = 0
     camera_info_messages: int = 0
+    camera: Counter = field(default_factory=Counter)
     gate: dict = field(default_factory=dict)
     read_error: str | None = None
 
@@ -124,7 +136,8 @@ class FrameAccounting:
                 "skipped": dict(sorted(self.skipped.items())), "accounted": self.accounted,
                 "examples": self.examples, "detection_messages": self.detection_messages,
                 "bad_detection_messages": self.bad_detection_messages,
-                "camera_info_messages": self.camera_info_messages, "gate": self.gate,
+                "camera_info_messages": self.camera_info_messages, "camera": dict(sorted(self.camera.items())),
+                "gate": self.gate,
                 "read_error": self.read_error}
 
 
@@ -148,14 +161,18 @@ def _bad_image_reason(error: Exception, message) -> str:
 class _Pairing:
     """The node's input gate over bag messages, turning its pairs into Frames (or counted skips)."""
 
-    def __init__(self, inputs: Inputs, settings, accounting: FrameAccounting):
+    def __init__(self, inputs: Inputs, settings, accounting: FrameAccounting, live_sync: bool = False):
         self.inputs = inputs
         self.accounting = accounting
-        self.gate = InputGate(None, clock_name=GATE_CLOCK) if inputs.detections_kind == "none" else \
-            InputGate.by_stamp(settings.sync_slop, settings.sync_queue_size, clock_name=GATE_CLOCK)
+        if inputs.detections_kind == "none":
+            self.gate = InputGate(None, clock_name=GATE_CLOCK)
+        elif live_sync:
+            self.gate = InputGate.by_stamp(settings.sync_slop, settings.sync_queue_size, clock_name=GATE_CLOCK)
+        else:
+            self.gate = InputGate.by_stamp_index(settings.sync_slop, clock_name=GATE_CLOCK)
         self.boxes_from = boxes_from_detection2d_array if inputs.detections_kind == "vision_msgs" \
             else boxes_from_box_table
-        self.camera: PinholeCamera | None = None
+        self.cameras = CameraSource(inputs.camera_info_topic is not None, settings.assumed_hfov_deg)
 
     def _ready(self, admission, what: str) -> list:
         """Note examples of what the gate dropped or restarted (it counts them), return its pairs."""
@@ -183,16 +200,15 @@ class _Pairing:
     def on_camera_info(self, message) -> None:
         self.accounting.camera_info_messages += 1
         if message.msg is not None:
-            try:
-                self.camera = PinholeCamera.from_camera_info(message.msg)
-            except ValueError as error:
-                self.accounting.examples.setdefault("bad_camera_info", str(error))
+            self.cameras.update(message.msg)
 
     def frame(self, index: int, message, detections) -> Frame | None:
         try:
             image = _image_array(message.msg, self.inputs.image_type)
         except (ImageConversionError, ValueError) as error:
-            self.accounting.skip(_bad_image_reason(error, message.msg), f"image {index}: {error}")
+            compressed = self.inputs.image_type == COMPRESSED_IMAGE_TYPE and getattr(error, "reason", None)
+            reason = f"bad_image:compressed_{error.reason}" if compressed else _bad_image_reason(error, message.msg)
+            self.accounting.skip(reason, f"image {index}: {error}")
             return None
         boxes = None
         if detections is not None:
@@ -201,9 +217,14 @@ class _Pairing:
             except ValueError as error:
                 self.accounting.skip(f"bad_detections:{type(error).__name__}", f"image {index}: {error}")
                 return None
-        camera = self.camera if self.camera is not None else PinholeCamera.assumed(image.shape)
+        choice = self.cameras.for_image(image.shape)
+        if choice.fallback is not None:
+            key = FALLBACK_PREFIX + choice.fallback
+            self.accounting.camera[key] += 1
+            self.accounting.examples.setdefault(key, f"image {index}: {choice.error}")
+        self.accounting.camera["perspective" if choice.perspective else "affine"] += 1
         return Frame(index, stamp_to_ns(message.msg.header.stamp), message.log_time_ns, message.msg.header,
-                     image, boxes, camera)
+                     image, boxes, choice.camera, choice.intrinsics)
 
     def finish(self) -> None:
         """Count the gate's image drops, and the images still waiting for detections at the end."""
@@ -233,27 +254,43 @@ def _progress(total: int, enabled: bool, description: str):
     return tqdm(total=total, unit="img", desc=description, leave=False)
 
 
+def _read(messages, accounting: FrameAccounting, allow_truncated: bool):
+    """The messages of a reader's iterator, ending early (``read_error``) at a storage error when allowed."""
+    while True:
+        try:
+            message = next(messages, None)
+        except BagError as error:
+            if not allow_truncated:
+                raise
+            accounting.read_error = str(error)
+            return
+        if message is None:
+            return
+        yield message
+
+
+def _index_detections(reader: BagReader, inputs: Inputs, pairing: _Pairing, allow_truncated: bool) -> None:
+    """Offline mode's first pass: every detections message into the gate's stamp index (nothing pairs yet)."""
+    for message in _read(reader.messages([inputs.detections_topic]), pairing.accounting, allow_truncated):
+        pairing.on_detections(message)
+
+
 def iter_frames(reader: BagReader, inputs: Inputs, settings, accounting: FrameAccounting,
-                allow_truncated: bool = False, progress: bool = True):
-    """Yield the paired ``Frame``s of the bag in the order the node would process them.
+                allow_truncated: bool = False, progress: bool = True, live_sync: bool = False):
+    """Yield the paired ``Frame``s of the bag in image order (offline pairing), or with ``live_sync`` in the
+    order the node would process them (module docstring).
 
     A storage error part-way (a truncated file) raises BagError, or with ``allow_truncated`` ends the frames
     there and records ``accounting.read_error``.
     """
-    pairing = _Pairing(inputs, settings, accounting)
+    pairing = _Pairing(inputs, settings, accounting, live_sync)
+    offline = inputs.detections_topic is not None and not live_sync
+    if offline:
+        _index_detections(reader, inputs, pairing, allow_truncated)
+    topics = [t for t in inputs.topics() if not (offline and t == inputs.detections_topic)]
     bar = _progress(reader.topics[inputs.image_topic].count, progress, "frames")
     try:
-        messages = reader.messages(inputs.topics())
-        while True:
-            try:
-                message = next(messages, None)
-            except BagError as error:
-                if not allow_truncated:
-                    raise
-                accounting.read_error = str(error)
-                break
-            if message is None:
-                break
+        for message in _read(reader.messages(topics), accounting, allow_truncated):
             if message.topic == inputs.camera_info_topic:
                 pairing.on_camera_info(message)
                 continue

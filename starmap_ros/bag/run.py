@@ -3,14 +3,19 @@
 Reads the image and detection topics (``frames``), runs ``StarMapPipeline`` with the node's parameters, and
 writes the folder OUT atomically (built in ``OUT.partial``, renamed when complete):
 - ``OUT/bag/``: a rosbag2 bag (mcap or sqlite3) with the node's outputs on the node's topics and types,
+  ``/starmap_node/detections`` (vision_msgs/Detection3DArray, built with the bag typestore's rosbags types),
   ``/starmap_node/keypoints`` (PointCloud2), ``/starmap_node/pose`` (PoseStamped per estimate) and
-  ``/starmap_node/poses`` (PoseArray per frame). The messages are built by ``result_messages`` exactly as the
-  node publishes them (the same bytes: rclpy serialisation), with the image's header, at the image's bag time;
+  ``/starmap_node/poses`` (PoseArray per frame). The messages are built by ``result_messages`` /
+  ``detection3d_messages`` exactly as the node publishes them, with the image's header, at the image's bag
+  time;
 - ``OUT/results.jsonl``: one JSON object per detection of every processed frame (``object_record``);
 - ``OUT/summary.json``: where every input frame went (processed, or skipped with a counted reason; see
   ``frames``), object statuses, rejected boxes, timing, the topics and parameters used.
-A frame whose detection set is empty is counted as ``no_detections``; as in the node, its (empty) keypoints
-and PoseArray are still written. ``decode_error:<Exception>`` counts frames the pipeline raised on.
+Pairing: offline by default (each image with the detections message of its stamp anywhere in the bag, then the
+nearest within sync_slop); ``live_sync`` replays the node's synchroniser in log order (``frames``). Crops:
+perspective with the bag's CameraInfo (or ``assumed_hfov_deg``), else affine, as the node decides
+(``ros.camera``). A frame whose detection set is empty is counted as ``no_detections``; as in the node, its
+(empty) keypoints and PoseArray are still written. ``decode_error:<Exception>`` counts frames the pipeline raised on.
 """
 
 from __future__ import annotations
@@ -32,15 +37,17 @@ from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.runtime.session import ModelLoadError, StarMapSession
 
 NODE_NAME = "starmap_node"
-OUTPUT_TYPES = {"keypoints": "sensor_msgs/msg/PointCloud2", "pose": "geometry_msgs/msg/PoseStamped",
-                "poses": "geometry_msgs/msg/PoseArray"}
+DETECTIONS_TYPE = "vision_msgs/msg/Detection3DArray"
+OUTPUT_TYPES = {"detections": DETECTIONS_TYPE, "keypoints": "sensor_msgs/msg/PointCloud2",
+                "pose": "geometry_msgs/msg/PoseStamped", "poses": "geometry_msgs/msg/PoseArray"}
 BAG_DIR = "bag"
 
 
 @dataclass(frozen=True)
 class RunOptions:
     """Choices of ``run_bag`` besides the parameters: topic flags (None = by type), output storage, model
-    override (None = the parameter ``model_path``), threads override, and output behaviour."""
+    override (None = the parameter ``model_path``), threads override, output behaviour, and ``live_sync`` (pair
+as the node's live synchroniser does instead of by stamp across the whole bag)."""
 
     image_topic: str | None = None
     detections_topic: str | None = None
@@ -52,6 +59,7 @@ class RunOptions:
     overwrite: bool = False
     allow_truncated: bool = False
     progress: bool = True
+    live_sync: bool = False
 
 
 def output_topics(node_name: str = NODE_NAME) -> dict[str, str]:
@@ -100,8 +108,21 @@ def _rclpy_header(header):
                   frame_id=str(header.frame_id))
 
 
+def detections_message(frame, result, settings, typestore):
+    """The frame's vision_msgs/Detection3DArray as a rosbags message of ``typestore`` (``~/detections``)."""
+    from starmap_ros.ros.detection3d_messages import detection3d_array_message
+
+    types = typestore.types
+    stamp = types["builtin_interfaces/msg/Time"](sec=int(frame.header.stamp.sec),
+                                                 nanosec=int(frame.header.stamp.nanosec))
+    header = types["std_msgs/msg/Header"](stamp=stamp, frame_id=str(frame.header.frame_id))
+    return detection3d_array_message(result, frame.boxes, header, frame.camera, settings.object_size_map,
+                                     types=types)
+
+
 def frame_messages(frame, result, settings, node_name: str = NODE_NAME) -> list[tuple[str, bytes]]:
-    """(topic, CDR bytes) of everything the node publishes for one frame, in its publishing order."""
+    """(topic, CDR bytes) of the rclpy-built messages the node publishes for one frame (keypoints, pose,
+    poses), in its publishing order; ``~/detections`` is built apart (``detections_message``)."""
     from rclpy.serialization import serialize_message
 
     from starmap_ros.ros.result_messages import keypoints_message, pose_array_message, pose_stamped_messages
@@ -109,7 +130,7 @@ def frame_messages(frame, result, settings, node_name: str = NODE_NAME) -> list[
     header = _rclpy_header(frame.header)
     sizes = settings.object_size_map
     prefix = f"/{node_name}/"
-    out = [(prefix + "keypoints", serialize_message(keypoints_message(result, header)))]
+    out = [(prefix + "keypoints", serialize_message(keypoints_message(result, header, frame.camera, sizes)))]
     poses = pose_stamped_messages(result, header, frame.camera, sizes)
     out += [(prefix + "pose", serialize_message(m)) for m in poses]
     out.append((prefix + "poses", serialize_message(pose_array_message(result, header, frame.camera, sizes))))
@@ -153,10 +174,11 @@ class _Stats:
 
 def _process_frames(reader, inputs, settings, pipeline, options, writer, results, accounting, stats) -> None:
     config = settings.decode_config()
-    for frame in iter_frames(reader, inputs, settings, accounting, options.allow_truncated, options.progress):
+    for frame in iter_frames(reader, inputs, settings, accounting, options.allow_truncated, options.progress,
+                             options.live_sync):
         empty = frame.boxes is not None and len(frame.boxes) == 0
         try:
-            result = pipeline.process(frame.image, frame.boxes, config)
+            result = pipeline.process(frame.image, frame.boxes, config, intrinsics=frame.intrinsics)
         except Exception as error:  # a frame the pipeline cannot handle is counted, never fatal
             accounting.skip(f"decode_error:{type(error).__name__}", f"image {frame.index}: {error}")
             continue
@@ -165,6 +187,8 @@ def _process_frames(reader, inputs, settings, pipeline, options, writer, results
         else:
             accounting.processed += 1
         stats.add(result)
+        writer.write(f"/{options.node_name}/detections", frame.log_time_ns,
+                     detections_message(frame, result, settings, writer.typestore))
         for topic, raw in frame_messages(frame, result, settings, options.node_name):
             # rclpy leaves CDR padding bytes undefined: a rosbags round trip zeroes them, so that the same
             # bag gives byte-identical output files
@@ -209,7 +233,8 @@ def _summary(bag, reader, inputs, settings, session, options, accounting, stats,
         "notes": list(reader.notes),
         "inputs": {"image_topic": inputs.image_topic, "image_type": inputs.image_type,
                    "detections_topic": inputs.detections_topic, "detections_kind": inputs.detections_kind,
-                   "camera_info_topic": inputs.camera_info_topic},
+                   "camera_info_topic": inputs.camera_info_topic,
+                   "pairing": "live_sync" if options.live_sync else "by_stamp"},
         "model": {"path": str(session.path), "input_size": session.input_size,
                   "output_size": session.output_size, "threads": options.threads or settings.threads},
         "parameters": settings_dict(settings), "class_names": settings.class_name_map,

@@ -31,6 +31,8 @@ from starmap_ros.bag.run import RunOptions, open_session
 from starmap_ros.bag.writer import atomic_directory
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.core.crop import CropTransform
+from starmap_ros.core.intrinsics import PinholeIntrinsics
+from starmap_ros.core.perspective import PerspectiveCropTransform
 from starmap_ros.runtime.pipeline import StarMapPipeline
 
 TUNABLE = {"peak_threshold": float, "keypoint_id_max_distance": float, "min_keypoints": int, "max_peaks": int}
@@ -98,9 +100,10 @@ def compute_outputs(reader, inputs, settings, pipeline, session, options: RunOpt
     config = settings.decode_config()
     cached = []
     grid = session.output_size
-    for frame in iter_frames(reader, inputs, settings, accounting, options.allow_truncated, options.progress):
+    for frame in iter_frames(reader, inputs, settings, accounting, options.allow_truncated, options.progress,
+                             options.live_sync):
         try:
-            prepared = pipeline.prepare_crops(frame.image, frame.boxes, config)
+            prepared = pipeline.prepare_crops(frame.image, frame.boxes, config, intrinsics=frame.intrinsics)
             outputs = session.run(prepared.batch) if len(prepared.transforms) else \
                 np.zeros((0, 5, grid, grid), np.float32)
         except Exception as error:  # counted like run's decode errors
@@ -174,6 +177,26 @@ def _bar(total: int, enabled: bool):
     return tqdm(total=total, unit="value", desc="sweep", leave=False)
 
 
+def _transform_record(transform) -> list:
+    """A crop as JSON: [cx, cy, side, size, rotation] (affine), plus the intrinsics for a perspective crop
+    ([fx, fy, cx, cy, distortion, image_size]) so that the re-decode applies the same R_v."""
+    record = [transform.center[0], transform.center[1], transform.side, transform.size, transform.rotation]
+    camera = getattr(transform, "intrinsics", None)
+    if camera is not None:
+        record.append([camera.fx, camera.fy, camera.cx, camera.cy, list(camera.distortion),
+                       list(camera.image_size) if camera.image_size else None])
+    return record
+
+
+def _transform_from_record(record):
+    cx, cy, side, size, rotation = record[:5]
+    if len(record) == 5:
+        return CropTransform((cx, cy), side, int(size), rotation)
+    fx, fy, px, py, distortion, image_size = record[5]
+    camera = PinholeIntrinsics(fx, fy, px, py, tuple(distortion), tuple(image_size) if image_size else None)
+    return PerspectiveCropTransform(camera, (cx, cy), side, int(size), rotation)
+
+
 def save_cache(path, cached: list[CachedFrame], fingerprint: dict) -> None:
     """Write cached outputs to an .npz file (with what they were computed from)."""
     arrays = {"fingerprint": np.array(json.dumps(fingerprint, sort_keys=True))}
@@ -181,7 +204,7 @@ def save_cache(path, cached: list[CachedFrame], fingerprint: dict) -> None:
         arrays[f"f{i}_outputs"] = f.outputs
         arrays[f"f{i}_meta"] = np.array(json.dumps({
             "stamp_ns": f.stamp_ns, "kept_indices": np.asarray(f.kept_indices).tolist(),
-            "transforms": [[t.center[0], t.center[1], t.side, t.size, t.rotation] for t in f.transforms],
+            "transforms": [_transform_record(t) for t in f.transforms],
             "boxes": np.asarray(f.boxes.xyxy).tolist(), "scores": np.asarray(f.boxes.scores).tolist(),
             "class_ids": list(f.boxes.class_ids), "rejected": {str(k): v for k, v in f.rejected.items()}}))
     np.savez_compressed(path, **arrays)
@@ -197,8 +220,7 @@ def load_cache(path, fingerprint: dict) -> list[CachedFrame] | None:
             meta = json.loads(str(data[f"f{i}_meta"]))
             boxes = Boxes(np.array(meta["boxes"]).reshape(-1, 4), meta["scores"], meta["class_ids"])
             kept_indices = np.array(meta["kept_indices"], dtype=np.int64)
-            transforms = [CropTransform((cx, cy), side, int(size), rot) for cx, cy, side, size, rot in
-                          meta["transforms"]]
+            transforms = [_transform_from_record(record) for record in meta["transforms"]]
             cached.append(CachedFrame(int(meta["stamp_ns"]), data[f"f{i}_outputs"], transforms,
                                       boxes.subset(kept_indices), kept_indices, boxes,
                                       {int(k): v for k, v in meta["rejected"].items()}))
@@ -244,7 +266,8 @@ def tune_bag(bag, gt_bag, param_specs: list[str], metric: str, out, params=None,
                                options.camera_info_topic)
         fingerprint = {"bag": str(Path(bag).resolve()), "model": str(Path(session.path).resolve()),
                        "crop_scale": base.crop_scale, "min_box_size": base.min_box_size,
-                       "max_detections": base.max_detections, "inputs": inputs.topics()}
+                       "max_detections": base.max_detections, "inputs": inputs.topics(),
+                       "live_sync": options.live_sync, "assumed_hfov_deg": settings.assumed_hfov_deg}
         cached = load_cache(cache, fingerprint) if cache and Path(cache).is_file() else None
         accounting = None
         if cached is None:

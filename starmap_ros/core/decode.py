@@ -4,6 +4,11 @@ The output is a (5, H, W) array on the network's output grid (64 x 64 in the pap
 channel 0 the starmap heatmap, 1-3 the canonical (CanView) coordinates, 4 the depth in crop-side units
 (positive toward the camera). A peak at grid column c, row r with depth d lifts to the view-frame point
 (c / W, (H - r) / H, d), all three in crop-side units (DESIGN.md).
+
+Where the values are read (``read``): "peak" (the default, the paper's rule) takes channels 1-4 at the peak cell;
+"neighbourhood" takes their average over the peak's 3 x 3 neighbourhood weighted by the starmap score
+(negative scores count 0; cells outside the grid are left out), which suits a network trained on dense surface
+targets (``training.dense_targets``): a peak one cell off still reads trained values.
 """
 
 from __future__ import annotations
@@ -13,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 NUM_CHANNELS = 5
+READ_MODES = ("peak", "neighbourhood")
 
 
 @dataclass(frozen=True)
@@ -142,16 +148,37 @@ def _read_at_peaks(outputs: np.ndarray, which, rows, cols):
     return canview.reshape(-1, 3), depth, finite
 
 
-def decode_batch(outputs: np.ndarray, threshold: float = 0.05, max_peaks: int | None = None
-                 ) -> list[Keypoints]:
+def _read_neighbourhood(outputs: np.ndarray, which, rows, cols):
+    """``_read_at_peaks`` with channels 1-4 averaged over each peak's 3 x 3 cells, weighted by the score."""
+    height, width = outputs.shape[2], outputs.shape[3]
+    offsets = np.array([(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1)])
+    r = rows[:, None] + offsets[None, :, 0]  # (M, 9)
+    c = cols[:, None] + offsets[None, :, 1]
+    inside = (r >= 0) & (r < height) & (c >= 0) & (c < width)
+    r, c = np.clip(r, 0, height - 1), np.clip(c, 0, width - 1)
+    w = outputs[which[:, None], 0, r, c].astype(np.float64)
+    w = np.where(inside & np.isfinite(w), np.maximum(w, 0.0), 0.0)
+    w[:, 4] = np.where(w.sum(axis=1) > 0, w[:, 4], 1.0)  # all zero: the peak's own values
+    values = outputs[which[:, None, None], np.arange(1, 5)[None, :, None], r[:, None, :], c[:, None, :]]
+    values = values.astype(np.float64)  # (M, 4, 9)
+    mean = np.einsum("mcn,mn->mc", np.where(w[:, None, :] > 0, values, 0.0), w) / w.sum(axis=1, keepdims=True)
+    finite = np.all(np.isfinite(mean), axis=1)
+    return mean[:, :3].reshape(-1, 3), mean[:, 3], finite
+
+
+def decode_batch(outputs: np.ndarray, threshold: float = 0.05, max_peaks: int | None = None,
+                 read: str = "peak") -> list[Keypoints]:
     """``decode`` of every crop of a (N, 5, H, W) batch, vectorised over the batch (the same result as
-    ``[decode(o, threshold, max_peaks) for o in outputs]``, at a fraction of the per-crop cost)."""
+    ``[decode(o, threshold, max_peaks, read) for o in outputs]``, at a fraction of the per-crop cost)."""
     out = np.asarray(outputs)
     if out.ndim != 4 or out.shape[1] != NUM_CHANNELS:
         raise ValueError(f"network outputs must be (N, {NUM_CHANNELS}, H, W), got shape {out.shape}")
     _check_threshold(threshold)
+    if read not in READ_MODES:
+        raise ValueError(f"decode: read must be one of {READ_MODES}, got {read!r}")
     which, rows, cols, scores = _sorted_peaks(out[:, 0], threshold, max_peaks)
-    canview, depth, finite = _read_at_peaks(out, which, rows, cols)
+    reader = _read_at_peaks if read == "peak" else _read_neighbourhood
+    canview, depth, finite = reader(out, which, rows, cols)
     if not finite.all():
         which, rows, cols, scores = which[finite], rows[finite], cols[finite], scores[finite]
         canview, depth = canview[finite], depth[finite]
@@ -163,11 +190,13 @@ def decode_batch(outputs: np.ndarray, threshold: float = 0.05, max_peaks: int | 
             for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def decode(output: np.ndarray, threshold: float = 0.05, max_peaks: int | None = None) -> Keypoints:
-    """Keypoints of one crop's (5, H, W) output: peaks of channel 0 and channels 1-4 read at each peak.
+def decode(output: np.ndarray, threshold: float = 0.05, max_peaks: int | None = None,
+           read: str = "peak") -> Keypoints:
+    """Keypoints of one crop's (5, H, W) output: peaks of channel 0 and channels 1-4 read at each peak
+    (``read`` "peak") or around it ("neighbourhood", module docstring).
 
     Peaks whose canview or depth values are not finite are dropped (a broken output must not poison the
     viewpoint solve).
     """
     out = validate_output(output)
-    return decode_batch(out[None], threshold, max_peaks)[0]
+    return decode_batch(out[None], threshold, max_peaks, read)[0]

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from starmap_ros.core.boxes import Boxes
-from starmap_ros.ros.pointcloud import pointcloud2_to_structured, require_fields
+from starmap_ros.ros.pointcloud import PointCloudError, pointcloud2_to_structured, require_fields
 
 BOX_TABLE_FIELDS = ("x_min", "y_min", "x_max", "y_max")
 
@@ -85,5 +85,14 @@ def boxes_from_box_table(msg) -> Boxes:
     xyxy = np.stack([table[name].astype(np.float64) for name in BOX_TABLE_FIELDS], axis=1) if n else None
     names = table.dtype.names
     scores = table["score"].astype(np.float64) if "score" in names else np.ones(n)
-    class_ids = tuple(str(int(c)) for c in table["class_id"]) if "class_id" in names else ("",) * n
+    class_ids = _class_id_strings(table["class_id"]) if "class_id" in names else ("",) * n
     return Boxes(xyxy if n else np.zeros((0, 4)), scores, class_ids)
+
+
+def _class_id_strings(column: np.ndarray) -> tuple[str, ...]:
+    """Decimal strings of a box table's class_id column; a float column must hold finite whole numbers."""
+    values = np.asarray(column)
+    if values.dtype.kind == "f" and not (np.isfinite(values).all() and (values == np.round(values)).all()):
+        raise PointCloudError("box-table PointCloud2 field 'class_id' holds NaN, infinite or fractional values: "
+                              "publish class_id as int32 whole numbers")
+    return tuple(str(int(c)) for c in values)

@@ -6,15 +6,19 @@ The input callbacks only ``submit`` a pair (image message, detections message or
 pipeline (ONNX Runtime releases the GIL, so the executor stays live meanwhile) and publishes. ``in_flight``
 counts the images in the slot or in the worker, for the node's pending_images figure.
 
-Per-frame drops: "bad_image" / "bad_detections" (the message cannot be read), "box_<reason>" (boxes the
-pipeline rejected), "frame_failed" (anything else raised: the node survives any single frame).
+Per-frame drops: "bad_image" / "bad_detections" (the message cannot be read: a raw or compressed image that
+does not decode, with the codec's reason in the error), "box_<reason>" (boxes the pipeline rejected),
+"frame_failed" (anything else raised: the node survives any single frame). A frame whose CameraInfo cannot be
+used is still processed, with the affine crop, and counted "camera_info_fallback_<reason>" (``camera``).
 """
 
 from __future__ import annotations
 
 import threading
 
-from starmap_ros.ros.image_codec import image_to_array
+from starmap_ros.core.intrinsics import IntrinsicsError
+from starmap_ros.ros.camera import AFFINE_NOTE, FALLBACK_PREFIX, MISSING, FrameCamera
+from starmap_ros.ros.image_codec import compressed_image_to_array, image_to_array
 from starmap_ros.ros.result_messages import PinholeCamera
 from starmap_ros.runtime.frame_slot import LatestFrameSlot
 from starmap_ros.runtime.input_gate import stamp_to_ns
@@ -24,19 +28,22 @@ class FrameProcessor:
     """One paired frame from messages to published results.
 
     pipeline: StarMapPipeline; boxes_from: detections message -> Boxes; publishers: ResultPublishers;
-    reporter: Reporter; settings, camera and now_ns: callables giving the current NodeSettings, the latest
-    PinholeCamera (None = assumed from the image size) and the node clock's time in ns.
+    reporter: Reporter; settings and now_ns: callables giving the current NodeSettings and the node clock's
+    time in ns; cameras: the ``camera.CameraSource`` (latest CameraInfo, assumed field of view) that decides
+    each frame's crop (perspective or affine) and position camera.
     """
 
-    def __init__(self, pipeline, boxes_from, publishers, reporter, settings, camera, now_ns):
+    def __init__(self, pipeline, boxes_from, publishers, reporter, settings, cameras, now_ns):
         self.pipeline, self.boxes_from, self.publishers = pipeline, boxes_from, publishers
-        self.reporter, self.settings, self.camera, self.now_ns = reporter, settings, camera, now_ns
+        self.reporter, self.settings, self.cameras, self.now_ns = reporter, settings, cameras, now_ns
+        self._affine_noted = False
 
     def __call__(self, image_msg, detections_msg) -> None:
         settings = self.settings()  # one snapshot per frame: a parameter change applies from the next one
+        decode = compressed_image_to_array if settings.image_transport == "compressed" else image_to_array
         try:
-            image = image_to_array(image_msg)
-        except ValueError as error:
+            image = decode(image_msg)
+        except ValueError as error:  # the codec's text names the problem (ImageConversionError.reason codes it)
             self.reporter.error("bad_image", f"image rejected: {error}")
             return
         boxes = None
@@ -47,7 +54,7 @@ class FrameProcessor:
                 self.reporter.error("bad_detections", f"detections rejected: {error}")
                 return
         self.pipeline.class_names = settings.class_name_map
-        frame = self.pipeline.process(image, boxes, settings.decode_config())
+        frame, camera = self._process(image, boxes, settings)
         stats = self.reporter.stats
         for reason, count in frame.dropped.items():
             stats.dropped("box_" + reason, count)
@@ -56,12 +63,31 @@ class FrameProcessor:
                                 f"the model's output holds NaN or inf for {frame.non_finite_crops} of "
                                 f"{len(frame.objects)} object(s); those values are ignored, but the model is "
                                 f"broken (re-export it, check quantisation)", count=False)
-        camera = self.camera()
-        camera = camera if camera is not None else PinholeCamera.assumed(image.shape)
         header = image_msg.header
-        self.publishers.publish(image, header, frame, settings, camera)
+        self.publishers.publish(image, header, frame, settings, camera, boxes)
         latency_ms = (self.now_ns() - stamp_to_ns(header.stamp)) / 1e6
         stats.frame(len(frame.objects), frame.num_estimates, frame.timing.model_ms, latency_ms)
+
+    def _process(self, image, boxes, settings):
+        """(FrameResult, PinholeCamera): perspective crops with the frame's intrinsics where there are some,
+        else (or after a counted fallback) the affine crop."""
+        choice = self.cameras.for_image(image.shape, settings.assumed_hfov_deg)
+        if choice.fallback == MISSING:
+            self.reporter.warn(FALLBACK_PREFIX + MISSING, choice.error)
+        elif choice.fallback is not None:
+            self.reporter.error(FALLBACK_PREFIX + choice.fallback,
+                                f"{choice.error}; falling back to the affine crop")
+        config = settings.decode_config()
+        if choice.intrinsics is not None:
+            try:
+                return self.pipeline.process(image, boxes, config, intrinsics=choice.intrinsics), choice.camera
+            except IntrinsicsError as error:
+                self.reporter.error(FALLBACK_PREFIX + error.reason, f"{error}; falling back to the affine crop")
+                choice = FrameCamera(None, PinholeCamera.assumed(image.shape), error.reason, str(error))
+        elif choice.fallback is None and not self._affine_noted:
+            self._affine_noted = True
+            self.reporter.logger.info(AFFINE_NOTE)
+        return self.pipeline.process(image, boxes, config), choice.camera
 
 
 class InferenceWorker:

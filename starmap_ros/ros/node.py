@@ -4,15 +4,23 @@ Run: ``python -m starmap_ros.ros.node --ros-args --params-file config/starmap.ya
 ``starmap_node``, or ``ros2 launch starmap_ros starmap.launch.py`` in a ROS workspace).
 
 Topics (relative names, so namespaces and remapping work):
-- in: ``image`` (sensor_msgs/Image), ``detections`` (vision_msgs/Detection2DArray or a box-table PointCloud2,
-  parameter ``detections_type``; ``none`` = each image is one object), ``camera_info`` with use_camera_info.
-  Sensor-data QoS (best effort) by default; ``qos_overrides./<topic>.subscription.*`` parameters change it
-  (``qos``).
-- out (reliable, the image's header): ``~/keypoints`` PointCloud2, ``~/pose`` PoseStamped per object with an
+- in: ``image`` (sensor_msgs/Image), or with ``image_transport: compressed`` ``<image>/compressed``
+  (sensor_msgs/CompressedImage, the resolved image topic + "/compressed" as image_transport names it),
+  ``detections`` (vision_msgs/Detection2DArray or a box-table PointCloud2, parameter ``detections_type``;
+  ``none`` = each image is one object), ``camera_info`` with use_camera_info (perspective-correct crops:
+  ``camera``). Sensor-data QoS (best effort) by default; ``qos_overrides./<topic>.subscription.*`` parameters
+  change it (``qos``).
+- out (reliable, the image's header): ``~/detections`` Detection3DArray (the primary output, where vision_msgs
+  is importable), ``~/keypoints`` PointCloud2 (with x, y, z), ``~/pose`` PoseStamped per object with an
   estimate, ``~/poses`` PoseArray per frame (zero quaternion = no estimate), ``~/markers`` and
-  ``~/debug_image`` (built only when subscribed or asked for; ``publishers``), ``/diagnostics``.
+  ``~/debug_image`` (built only when subscribed or asked for), ``/tf`` with publish_tf (``publishers``),
+  ``/diagnostics``.
 
-This module is the wiring; the parts are: ``node_startup`` (settings, model, detections type),
+``StarMapNodeBase`` holds the behaviour in steps (declare, load, start I/O, and back) so that the managed
+``lifecycle_node.StarMapLifecycleNode`` shares it; ``StarMapNode`` runs them all at construction.
+
+This module is the wiring; the parts are: ``node_startup`` (settings, model, detections type), ``camera``
+(CameraInfo -> intrinsics, the frame's crop choice and its counted fallbacks),
 ``runtime.input_gate`` (stamp checks, pairing, jump reset, drop names: shared with the bag tools),
 ``inference_worker`` (the worker thread and one frame's processing), ``publishers`` (result topics),
 ``reporting`` (counted, throttled warnings), ``diagnostics`` (figures and /diagnostics).
@@ -34,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import rclpy
 from rcl_interfaces.msg import SetParametersResult
@@ -41,6 +50,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from starmap_ros.ros.camera import CameraSource
 from starmap_ros.ros.diagnostics import NodeStats, diagnostic_array
 from starmap_ros.ros.inference_worker import FrameProcessor, InferenceWorker
 from starmap_ros.ros.node_startup import (
@@ -54,66 +64,105 @@ from starmap_ros.ros.parameters import PARAMETERS, SPECS
 from starmap_ros.ros.publishers import ResultPublishers
 from starmap_ros.ros.qos import message_class, output_publisher, subscribe_input
 from starmap_ros.ros.reporting import Reporter
-from starmap_ros.ros.result_messages import PinholeCamera
 from starmap_ros.runtime.input_gate import DROP_REASONS, InputGate, jump_message, stamp_to_ns
 from starmap_ros.runtime.pipeline import StarMapPipeline
 
-__all__ = ["NODE_NAME", "StarMapNode", "StartupError", "main"]
+__all__ = ["NODE_NAME", "StarMapNode", "StarMapNodeBase", "StartupError", "main"]
 
 NODE_NAME = "starmap_node"
 
 
-class StarMapNode(Node):
-    """See the module docstring. Raises StartupError when it cannot start.
+class StarMapNodeBase:
+    """The node's behaviour, shared by ``StarMapNode`` (plain rclpy Node) and the managed
+    ``lifecycle_node.StarMapLifecycleNode``, in four steps that the plain node runs at once:
+    ``_declare`` (parameters, settings, counters), ``_load`` (model, pipeline, input gate, worker,
+    diagnostics), ``_start_io`` (result publishers and input subscriptions), and back: ``_stop_io``,
+    ``_unload``. Mixed into an rclpy Node class (``self`` is the node)."""
 
-    argv: the command line the ROS context was initialised with (default ``sys.argv``), read only to warn
-    about misspelt parameter names; other keyword arguments go to rclpy's Node.
-    """
-
-    def __init__(self, argv=None, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
-        given_args = list(sys.argv if argv is None else argv) if kwargs.get("use_global_arguments", True) else []
-        given_args += list(kwargs.get("cli_args") or [])
-        try:
-            self._setup(kwargs.get("parameter_overrides"), given_args)
-        except StartupError:
-            self.destroy_node()
-            raise
-
-    def _setup(self, overrides, argv) -> None:
-        self._settings = settings = read_settings(self)
+    def _declare(self, overrides, argv, runner=None) -> None:
+        """Declare and read the parameters. runner: a model runner (``spec`` + ``run``) used instead of
+        loading ``model_path`` (tests, embedding a custom model)."""
+        self._settings = read_settings(self)
         warn_unknown_parameters(self, overrides, argv)
-        self._detections_type, boxes_from = detections_interface(settings.detections_type)
-        self._session = load_model(settings)
+        self._detections_type, self._boxes_from = detections_interface(self._settings.detections_type)
+        self._runner = runner
         self._stats = NodeStats()
         self._reporter = Reporter(self._stats, self.get_logger())
-        self._gate = InputGate.by_stamp(settings.sync_slop, settings.sync_queue_size) \
-            if self._detections_type is not None else InputGate(None)
         self._gate_seen: dict[str, int] = {}
-        self._camera: PinholeCamera | None = None
-        self._pipeline = StarMapPipeline(self._session, settings.decode_config(), settings.class_name_map)
-        process = FrameProcessor(self._pipeline, boxes_from, ResultPublishers(self), self._reporter,
-                                 settings=lambda: self._settings, camera=lambda: self._camera,
-                                 now_ns=lambda: self.get_clock().now().nanoseconds)
-        self._pub_diagnostics = output_publisher(self, message_class("DiagnosticArray"), "/diagnostics",
-                                                 warn_incompatible=False)
-        self._create_subscriptions()
+        self._subscriptions_in: list = []
+        self._publishers_out = None
+        self._worker = None
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self._diagnostics_timer = self.create_timer(settings.diagnostics_period, self._publish_diagnostics)
-        self._worker = InferenceWorker(process, self._reporter, running=self.context.ok)
-        self.get_logger().info(
-            f"{NODE_NAME} ready: model {self._session.path} ({settings.precision}, input "
-            f"{self._session.input_size} px, grid {self._session.output_size}), detections_type "
-            f"{settings.detections_type}, subscribed to {self.resolve_topic_name('image')}")
 
-    def _create_subscriptions(self) -> None:
+    def _load(self) -> None:
+        """Load the model and build everything up to the worker thread; diagnostics start here."""
+        settings = self._settings
+        self._session = self._runner if self._runner is not None else load_model(settings)
+        self._gate = InputGate.by_stamp(settings.sync_slop, settings.sync_queue_size) \
+            if self._detections_type is not None else InputGate(None)
+        self._cameras = CameraSource(settings.use_camera_info, settings.assumed_hfov_deg)
+        self._pipeline = StarMapPipeline(self._session, settings.decode_config(), settings.class_name_map)
+        self._processor = FrameProcessor(self._pipeline, self._boxes_from, None, self._reporter,
+                                         settings=lambda: self._settings, cameras=self._cameras,
+                                         now_ns=lambda: self.get_clock().now().nanoseconds)
+        self._pub_diagnostics = output_publisher(self, message_class("DiagnosticArray"), "/diagnostics",
+                                                 warn_incompatible=False)
+        self._diagnostics_timer = self.create_timer(settings.diagnostics_period, self._publish_diagnostics)
+        self._worker = InferenceWorker(self._processor, self._reporter, running=self.context.ok)
+
+    def _start_io(self) -> None:
+        """Create the result publishers, then the input subscriptions (no input before outputs exist)."""
+        try:
+            self._publishers_out = ResultPublishers(self, self._settings.publish_tf)
+        except ImportError as error:
+            raise StartupError(str(error)) from error
+        self._processor.publishers = self._publishers_out
+        self._subscriptions_in = self._create_subscriptions()
+        session = self._session
+        self.get_logger().info(
+            f"{NODE_NAME} ready: model {getattr(session, 'path', type(session).__name__)} "
+            f"({self._settings.precision}, input {session.spec.input_size} px, grid {session.spec.output_size}), "
+            f"detections_type {self._settings.detections_type}, image_transport "
+            f"{self._settings.image_transport}, subscribed to {self._image_topic()}")
+
+    def _stop_io(self, timeout_s: float = 10.0) -> None:
+        """Destroy the subscriptions, let the frame in progress finish, then destroy the publishers."""
+        for subscription in self._subscriptions_in:
+            self.destroy_subscription(subscription)
+        self._subscriptions_in = []
+        deadline = time.monotonic() + timeout_s
+        while self._in_flight and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if self._publishers_out is not None:
+            self._publishers_out.destroy()
+            self._publishers_out = None
+
+    def _unload(self) -> None:
+        """Stop the worker and diagnostics and drop the model."""
+        self.close()
+        self._worker = None
+        self.destroy_timer(self._diagnostics_timer)
+        self.destroy_publisher(self._pub_diagnostics)
+        self._session = self._pipeline = self._processor = None
+
+    def _image_topic(self) -> str:
+        """The resolved image topic: ``image``, or ``<image>/compressed`` (image_transport's name) after
+        remapping ``image``."""
+        base = self.resolve_topic_name("image")
+        return base + "/compressed" if self._settings.image_transport == "compressed" else base
+
+    def _create_subscriptions(self) -> list:
         group = MutuallyExclusiveCallbackGroup()  # one input callback at a time: the gate sees arrival order
-        subscribe_input(self, message_class("Image"), "image", self._on_image, group)
+        kind = "CompressedImage" if self._settings.image_transport == "compressed" else "Image"
+        subscriptions = [subscribe_input(self, message_class(kind), self._image_topic(), self._on_image, group)]
         if self._detections_type is not None:
-            subscribe_input(self, self._detections_type, "detections", self._on_detections, group)
+            subscriptions.append(subscribe_input(self, self._detections_type, "detections", self._on_detections,
+                                                 group))
         if self._settings.use_camera_info:
-            subscribe_input(self, message_class("CameraInfo"), "camera_info", self._on_camera_info, group)
+            subscriptions.append(subscribe_input(self, message_class("CameraInfo"), "camera_info",
+                                                 self._on_camera_info, group))
+        return subscriptions
 
     @property
     def _in_flight(self) -> int:
@@ -142,11 +191,10 @@ class StarMapNode(Node):
             self._worker.submit(image, detections)
 
     def _on_camera_info(self, msg) -> None:
+        """Keep the latest CameraInfo; it is checked per frame against the image (``camera.CameraSource``),
+        so a bad one is a counted fallback to the affine crop, named in the error."""
         self._stats.received("camera_info")
-        try:
-            self._camera = PinholeCamera.from_camera_info(msg)
-        except ValueError as error:
-            self._reporter.error("bad_camera_info", str(error))
+        self._cameras.update(msg)
 
     # --- parameters and diagnostics ------------------------------------------------------------------------
     def _check_parameters(self, parameters) -> SetParametersResult:
@@ -183,22 +231,50 @@ class StarMapNode(Node):
             self._worker.close()
 
 
-def _parse_cli(argv) -> None:
+def given_arguments(argv, kwargs) -> list:
+    """The command line and constructor arguments a node was given (to warn about misspelt parameters)."""
+    given = list(sys.argv if argv is None else argv) if kwargs.get("use_global_arguments", True) else []
+    return given + list(kwargs.get("cli_args") or [])
+
+
+class StarMapNode(StarMapNodeBase, Node):
+    """See the module docstring. Raises StartupError when it cannot start.
+
+    argv: the command line the ROS context was initialised with (default ``sys.argv``), read only to warn
+    about misspelt parameter names; runner: a model runner (``spec`` + ``run``, e.g. a test's ground-truth
+    network) instead of the ``model_path`` ONNX model; other keyword arguments go to rclpy's Node.
+    """
+
+    def __init__(self, argv=None, runner=None, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        try:
+            self._declare(kwargs.get("parameter_overrides"), given_arguments(argv, kwargs), runner)
+            self._load()
+            self._start_io()
+        except StartupError:
+            self.close()
+            self.destroy_node()
+            raise
+
+
+def _parse_cli(argv, prog: str = NODE_NAME) -> None:
     lines = [f"  {p.name} (default {p.default!r}{', read-only' if p.read_only else ''}): {p.description}"
              for p in PARAMETERS]
     parser = argparse.ArgumentParser(
-        prog=NODE_NAME, formatter_class=argparse.RawDescriptionHelpFormatter,
+        prog=prog, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="StarMap keypoints and viewpoints for detected objects (ROS 2 node). Configure it with "
                     "ROS parameters: --ros-args --params-file config/starmap.yaml -p name:=value",
         epilog="parameters:\n" + "\n".join(lines))
     parser.parse_args(argv)
 
 
-def main(args=None) -> int:
-    """Entry point of ``starmap_node`` / ``python -m starmap_ros.ros.node``; returns the exit status."""
+def main(args=None, node_class=None, prog: str = NODE_NAME) -> int:
+    """Entry point of ``starmap_node`` / ``python -m starmap_ros.ros.node`` (and, with the lifecycle node's
+    class, of ``starmap_lifecycle_node``); returns the exit status."""
     argv = sys.argv if args is None else args
+    node_class = node_class or StarMapNode
     try:
-        _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:])
+        _parse_cli(rclpy.utilities.remove_ros_args(argv)[1:], prog)
         rclpy.init(args=argv)
     except RuntimeError as error:  # rclpy.init raises RuntimeError (rcl's RCLError) for bad ROS arguments
         # a malformed or missing --params-file, or a bad remapping, ends here
@@ -208,7 +284,7 @@ def main(args=None) -> int:
         return 1
     node, executor, status = None, None, 0
     try:
-        node = StarMapNode(argv=argv)
+        node = node_class(argv=argv)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()

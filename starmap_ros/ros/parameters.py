@@ -23,6 +23,7 @@ from starmap_ros.runtime.package_files import resolve_model_path
 from starmap_ros.runtime.pipeline import DecodeConfig
 
 DETECTIONS_TYPES = ("vision_msgs", "box_table", "none")
+IMAGE_TRANSPORTS = ("raw", "compressed")
 PRECISIONS = ("fp32", "int8")
 INT8_SUFFIX = "_int8.onnx"
 
@@ -57,9 +58,15 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               read_only=True, limits=(0.0, 10.0)),
     ParamSpec("sync_queue_size", 10, "images and detection sets kept while waiting for a partner",
               read_only=True, limits=(1, 1000)),
-    ParamSpec("use_camera_info", False, "subscribe 'camera_info' for the pose position ray (otherwise a "
-              "pinhole with focal length = image width and the principal point at the image centre)",
-              read_only=True),
+    ParamSpec("image_transport", "raw", "image input: raw (sensor_msgs/Image on 'image') or compressed "
+              "(sensor_msgs/CompressedImage, JPEG or PNG, on '<image>/compressed')", read_only=True,
+              choices=IMAGE_TRANSPORTS),
+    ParamSpec("use_camera_info", False, "subscribe 'camera_info': perspective-correct crops (orientations right "
+              "away from the image centre) and the pose position ray; without it a pinhole with focal length = "
+              "image width and the principal point at the image centre", read_only=True),
+    ParamSpec("assumed_hfov_deg", 0.0, "without camera_info: horizontal field of view (degrees) of an assumed "
+              "distortion-free pinhole for perspective-correct crops; 0 = off (affine crops, orientation error "
+              "away from the image centre)", limits=(0.0, 179.0)),
     ParamSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", read_only=True,
               limits=(0.1, 60.0)),
     ParamSpec("peak_threshold", 0.05, "starmap value a keypoint peak must exceed", limits=(0.0, 1.0)),
@@ -79,6 +86,9 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "position with use_camera_info; empty = positions at unit depth"),
     ParamSpec("publish_markers", False, "build ~/markers even without subscribers"),
     ParamSpec("publish_debug_image", False, "build ~/debug_image even without subscribers"),
+    ParamSpec("publish_tf", False, "publish one TF frame per object on /tf (tf2_msgs/TFMessage), named "
+              "<tf_prefix><category>_<id or index>, child of the image's frame", read_only=True),
+    ParamSpec("tf_prefix", "starmap_", "prefix of the per-object TF frame names (publish_tf)"),
 )
 
 PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
@@ -121,7 +131,9 @@ class NodeSettings:
     detections_type: str
     sync_slop: float
     sync_queue_size: int
+    image_transport: str
     use_camera_info: bool
+    assumed_hfov_deg: float
     diagnostics_period: float
     peak_threshold: float
     crop_scale: float
@@ -135,6 +147,8 @@ class NodeSettings:
     object_sizes: str
     publish_markers: bool
     publish_debug_image: bool
+    publish_tf: bool
+    tf_prefix: str
 
     @classmethod
     def from_values(cls, values: dict) -> NodeSettings:

@@ -53,9 +53,9 @@ def message_class(name: str):
     """Message classes by short name (imported on use so that importing the node stays cheap for --help)."""
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseArray, PoseStamped
-    from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+    from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
     from visualization_msgs.msg import MarkerArray
 
     return {"DiagnosticArray": DiagnosticArray, "PoseArray": PoseArray, "PoseStamped": PoseStamped,
-            "CameraInfo": CameraInfo, "Image": Image, "PointCloud2": PointCloud2,
+            "CameraInfo": CameraInfo, "Image": Image, "CompressedImage": CompressedImage, "PointCloud2": PointCloud2,
             "MarkerArray": MarkerArray}[name]

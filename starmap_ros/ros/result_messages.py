@@ -11,7 +11,8 @@ Position: on the ray through the box centre. Without camera intrinsics the camer
 with focal length = image width in pixels (about 53 degrees horizontal field of view) and the principal point
 at the image centre. The point lies at unit depth (z = 1) unless the intrinsics come from camera_info and the
 category's real size is known (``object_sizes``): then z = fx * size / (scale * crop side px), because the
-solver's scale maps the canonical frame (largest side 1) to crop-side units.
+solver's scale maps the canonical frame (largest side 1) to crop-side units. For a perspective crop that
+figure is the distance along the box-centre ray (the virtual camera's axis), and the point is put there.
 """
 
 from __future__ import annotations
@@ -62,12 +63,22 @@ class PinholeCamera:
 
 def object_position(obj: ObjectResult, camera: PinholeCamera, object_size_m: float | None = None
                     ) -> np.ndarray:
-    """(3,) position in the optical frame: box-centre ray at unit depth, or metric (see the module doc)."""
+    """(3,) position in the optical frame: box-centre ray at unit depth, or metric (see the module doc).
+
+    Affine crop: metric z = fx * size / (scale * side). Perspective crop (``transform.virtual_rotation``
+    R_v set): the side is in virtual-camera pixels, so the same formula is the distance along the virtual
+    optical axis, i.e. along the (undistorted) box-centre ray ``R_v^T e_z``; the point is placed on that ray
+    at that distance (unit depth: on the same ray at z = 1).
+    """
+    transform = obj.transform
+    metric = bool(object_size_m and camera.calibrated and obj.scale and obj.scale > 0 and transform is not None)
+    distance = camera.fx * float(object_size_m) / (obj.scale * transform.side) if metric else None
+    virtual = getattr(transform, "virtual_rotation", None)  # None: affine crop (or no crop)
+    if virtual is not None:
+        axis = np.asarray(virtual, dtype=np.float64)[2]  # the virtual z axis in real optical coordinates
+        return distance * axis if metric else axis / axis[2]
     u, v = (obj.box[0] + obj.box[2]) / 2.0, (obj.box[1] + obj.box[3]) / 2.0
-    depth = 1.0
-    if (object_size_m and camera.calibrated and obj.scale and obj.scale > 0 and obj.transform is not None):
-        depth = camera.fx * float(object_size_m) / (obj.scale * obj.transform.side)
-    return depth * camera.ray(float(u), float(v))
+    return (distance if metric else 1.0) * camera.ray(float(u), float(v))
 
 
 def _size_for(obj: ObjectResult, sizes: dict | None) -> float | None:

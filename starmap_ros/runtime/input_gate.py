@@ -17,8 +17,9 @@ detection set, with its header stamp and the receiving clock's time, to one ``In
 Clock: the node passes its ROS clock's time; the bag tools the message's bag receive time (what the
 recorder's clock read on arrival). ``now_ns`` <= 0 (a sim clock that has not started, a bag without receive
 times) skips the future check. Thread-safe: one lock around the checks and the pairing; callers handle the
-returned pairs outside it. The pairing strategy is swappable (``InputGate(pairing)``), e.g. for an offline
-mode that pairs by exact stamp across a whole bag.
+returned pairs outside it. The pairing strategy is swappable (``InputGate(pairing)``): the bag tools' default
+is ``InputGate.by_stamp_index`` (``StampIndexPairing``: every detection set of the bag indexed first, then
+each image paired by exact stamp, else the nearest within the slop, whatever the log order).
 """
 
 from __future__ import annotations
@@ -29,11 +30,11 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from starmap_ros.runtime.frame_slot import LatestFrameSlot
-from starmap_ros.runtime.stamp_sync import SYNC_DROP_REASONS, MatchedPair, StampSynchronizer
+from starmap_ros.runtime.stamp_sync import SYNC_DROP_REASONS, MatchedPair, StampIndexPairing, StampSynchronizer
 
 __all__ = ["DROP_REASONS", "IMAGE_DROP_REASONS", "MAX_FUTURE_STAMP_S", "STAMP_JUMP_S", "STAMP_PROBLEMS",
            "SYNC_DROP_REASONS", "Admission", "InputGate", "LatestFrameSlot", "MatchedPair", "PairingStrategy",
-           "StampSynchronizer", "jump_limit_s", "jump_message", "stamp_problem", "stamp_to_ns"]
+           "StampIndexPairing", "StampSynchronizer", "jump_limit_s", "jump_message", "stamp_problem", "stamp_to_ns"]
 
 MAX_FUTURE_STAMP_S = 10.0  # s; clocks of one robot agree far better, a larger lead is a broken stamp
 STAMP_JUMP_S = 2.0  # s; a stamp this far behind the last paired one is a restart, not a late message
@@ -127,6 +128,12 @@ class InputGate:
         """The node's gate: a ``StampSynchronizer`` (``sync_slop``, ``sync_queue_size``) that restarts after
         a jump of ``jump_limit_s(slop_s)``. kwargs go to ``InputGate``."""
         return cls(StampSynchronizer(slop_s, queue_size, reset_after_s=jump_limit_s(slop_s)), **kwargs)
+
+    @classmethod
+    def by_stamp_index(cls, slop_s: float, **kwargs) -> InputGate:
+        """The offline gate: a ``StampIndexPairing`` (give it every detection set first, then the images).
+        kwargs go to ``InputGate``."""
+        return cls(StampIndexPairing(slop_s), **kwargs)
 
     @property
     def pairs_detections(self) -> bool:

@@ -20,6 +20,7 @@ from starmap_ros.core.crop import CropMap
 STATUS_OK = "ok"
 STATUS_TOO_FEW = "too_few_keypoints"
 STATUS_DEGENERATE = "degenerate"
+STATUS_LOW_CONFIDENCE = "low_confidence"
 REJECTED_PREFIX = "rejected_box:"
 
 
@@ -31,7 +32,13 @@ class ObjectResult:
     crop), rotation_optical (3, 3) canonical -> the real camera's optical frame, quaternion (x, y, z, w) of
     rotation_optical, scale (canonical -> crop-side units), all None without an estimate (module docstring).
     transform: the crop (None for a rejected box); virtual_rotation: the R_v (3, 3, real -> virtual optical
-    frame) applied to the orientation, None for an affine crop or without an estimate."""
+    frame) applied to the orientation, None for an affine crop or without an estimate.
+
+    Set by ``runtime.refine.FrameRefiner`` (None before it, or without a confidence model / tracker):
+    confidence, the calibrated P(rotation error < 30 deg) of the raw estimate; rotation_covariance (3, 3) rad^2,
+    about the optical x, y, z axes; track_id across frames; raw_rotation_optical, the pipeline's own
+    rotation_optical when the temporal filter replaced rotation_optical / quaternion / rotation_view (or when
+    min_confidence hid the estimate: the object then has no estimate, status STATUS_LOW_CONFIDENCE)."""
 
     detection_index: int
     box: np.ndarray
@@ -51,6 +58,10 @@ class ObjectResult:
     residual: float | None = None
     transform: CropMap | None = None
     virtual_rotation: np.ndarray | None = None
+    confidence: float | None = None
+    rotation_covariance: np.ndarray | None = None
+    track_id: int | None = None
+    raw_rotation_optical: np.ndarray | None = None
 
     @property
     def has_estimate(self) -> bool:
@@ -78,7 +89,8 @@ class FrameTiming:
 class FrameResult:
     """All detections of one frame in input order, the rejected-box counts by reason, and the timing.
     non_finite_crops: crops whose model output held NaN or inf (a broken model; such values never become
-    keypoints, so those objects usually end without an estimate)."""
+    keypoints, so those objects usually end without an estimate). low_confidence: estimates that
+    ``runtime.refine.FrameRefiner`` hid for a confidence below its ``min_confidence``."""
 
     objects: list[ObjectResult]
     dropped: dict[str, int]
@@ -86,6 +98,7 @@ class FrameResult:
     image_shape: tuple[int, int]
     whole_image: bool = False
     non_finite_crops: int = 0
+    low_confidence: int = 0
 
     @property
     def num_estimates(self) -> int:

@@ -187,3 +187,71 @@ class StampSynchronizer:
             if abs(det_stamp - stamp) <= self.slop_ns and self._images.nearest(det_stamp) == i:
                 return i, j
         return None
+
+
+class StampIndexPairing:
+    """Offline pairing over a whole recording (``starmap-bag run`` / ``tune`` by default): every detection set
+    is indexed first (``add_detections``, in any order), then each image (``add_image``) pairs at once with
+    the detection set of exactly its stamp, else the nearest one within ``slop_s`` (the earlier on a tie),
+    whatever the log order of the two; an image with neither is dropped as "image_unmatched".
+
+    Unlike ``StampSynchronizer`` nothing waits, goes stale or overflows, and a detection set may serve more
+    than one image (several images with its stamp, or within the slop). Detection sets that no image used,
+    and later sets with an already indexed stamp, count as "detections_unmatched" (``counters``). A
+    ``PairingStrategy`` for ``input_gate.InputGate``; it never restarts (``resets`` stays 0).
+    """
+
+    def __init__(self, slop_s: float):
+        if not (math.isfinite(slop_s) and slop_s >= 0):
+            raise ValueError(f"slop_s must be a finite number of seconds >= 0, got {slop_s}")
+        self.slop_ns = int(round(slop_s * 1e9))
+        self.resets = 0
+        self.last_jump_s = 0.0
+        self._lock = threading.Lock()
+        self._index: dict[int, object] = {}
+        self._stamps: list[int] = []
+        self._used: set[int] = set()
+        self._duplicates = 0
+        self._counters = {reason: 0 for reason in SYNC_DROP_REASONS}
+        self._counters["matched"] = 0
+
+    def add_detections(self, stamp_ns: int, item) -> list[MatchedPair]:
+        """Index a detection set (the first one of a stamp wins); pairs nothing by itself."""
+        with self._lock:
+            stamp = int(stamp_ns)
+            if stamp in self._index:
+                self._duplicates += 1
+                return []
+            self._index[stamp] = item
+            bisect.insort(self._stamps, stamp)
+            return []
+
+    def add_image(self, stamp_ns: int, item) -> list[MatchedPair]:
+        """The image's pair (exact stamp, else nearest within the slop), or [] (counted "image_unmatched")."""
+        with self._lock:
+            stamp = self._partner(int(stamp_ns))
+            if stamp is None:
+                self._counters["image_unmatched"] += 1
+                return []
+            self._used.add(stamp)
+            self._counters["matched"] += 1
+            return [MatchedPair(item, self._index[stamp], int(stamp_ns))]
+
+    def _partner(self, stamp_ns: int) -> int | None:
+        if stamp_ns in self._index:
+            return stamp_ns
+        pos = bisect.bisect_left(self._stamps, stamp_ns)
+        near = [self._stamps[i] for i in (pos - 1, pos) if 0 <= i < len(self._stamps)]
+        near = [s for s in near if abs(s - stamp_ns) <= self.slop_ns]
+        return min(near, key=lambda s: (abs(s - stamp_ns), s)) if near else None
+
+    def counters(self) -> dict[str, int]:
+        """Drop counters by reason plus "matched" (detections_unmatched: sets no image has used so far)."""
+        with self._lock:
+            counters = dict(self._counters)
+            counters["detections_unmatched"] = len(self._index) - len(self._used) + self._duplicates
+            return counters
+
+    def pending(self) -> tuple[int, int]:
+        """(0, 0): images are answered at once and the index is not a queue."""
+        return 0, 0

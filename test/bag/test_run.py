@@ -98,13 +98,18 @@ def test_box_table_and_compressed_images_give_the_same_estimates(setup, tmp_path
 
 def test_out_of_order_and_unpaired_frames_are_counted(setup, tmp_path):
     root, model, scenes = setup
-    # image 3 carries the stamp of image 1: the synchroniser has paired past it already
+    # image 3 carries the stamp of image 1 (so does its detections message)
     order = [0, 1, 2, 1, 4]
-    summary = _run(write_bag(tmp_path / "o", scenes, stamp_order=order), tmp_path / "ro", model)
-    frames = summary["frames"]
-    assert frames["skipped"] == {"sync_image_stale": 1}  # the node's name for it
-    assert "at or before an already paired stamp" in frames["examples"]["sync_image_stale"]
-    assert frames["accounted"] and frames["images"] == 5
+    bag = write_bag(tmp_path / "o", scenes, stamp_order=order)
+    # live: the synchroniser has paired past that stamp already
+    live = _run(bag, tmp_path / "ro", model, live_sync=True)["frames"]
+    assert live["skipped"] == {"sync_image_stale": 1}  # the node's name for it
+    assert "at or before an already paired stamp" in live["examples"]["sync_image_stale"]
+    assert live["accounted"] and live["images"] == 5
+    # offline (default): image 3 pairs with the first detections message of its stamp; the repeat is unused
+    offline = _run(bag, tmp_path / "rf", model)["frames"]
+    assert offline["processed"] == 5 and offline["skipped"] == {} and offline["accounted"]
+    assert offline["gate"]["sync_detections_unmatched"] == 1
     # whole-image mode pairs nothing and processes every image
     whole = _run(write_bag(tmp_path / "w", scenes), tmp_path / "rw", model, detections_topic="none")
     assert whole["inputs"]["detections_topic"] is None and whole["frames"]["processed"] == 5
@@ -166,9 +171,12 @@ def test_zero_future_and_jumping_stamps_are_gated_as_in_the_node(setup, tmp_path
     stamps[2] = 0  # a driver that does not stamp
     for i in (5, 6, 7):  # the publisher restarted: stamps a minute back
         stamps[i] -= 60 * 10**9
-    # image 4 has no detections: it is still queued when the jump restarts the pairing
-    summary = _run(_bag_with_stamps(tmp_path / "in", scenes, stamps, without_detections={4}), tmp_path / "r",
-                   model)
+    # image 4 has no detections: it is still queued when the jump restarts the pairing (live pairing)
+    bag = _bag_with_stamps(tmp_path / "in", scenes, stamps, without_detections={4})
+    offline = _run(bag, tmp_path / "rf", model)["frames"]  # by stamp: no queue to restart, image 4 unmatched
+    assert offline["skipped"] == {"image_future_stamp": 1, "image_zero_stamp": 1, "sync_image_unmatched": 1}
+    assert offline["processed"] == 5 and offline["accounted"] and offline["gate"]["stamp_jumps"] == 0
+    summary = _run(bag, tmp_path / "r", model, live_sync=True)
     frames = summary["frames"]
     assert frames["skipped"] == {"image_future_stamp": 1, "image_zero_stamp": 1, "sync_image_reset": 1}
     assert set(frames["skipped"]) <= set(IMAGE_DROP_REASONS)  # the names of the node's /diagnostics
@@ -184,8 +192,10 @@ def test_zero_future_and_jumping_stamps_are_gated_as_in_the_node(setup, tmp_path
 def test_images_left_waiting_at_the_end_are_counted_pending(setup, tmp_path):
     root, model, scenes = setup
     bag = _bag_with_stamps(tmp_path / "in", scenes, [s.stamp_ns for s in scenes], without_detections={4})
-    frames = _run(bag, tmp_path / "r", model)["frames"]
+    frames = _run(bag, tmp_path / "r", model, live_sync=True)["frames"]
     assert frames["skipped"] == {"sync_image_pending": 1} and frames["processed"] == 4 and frames["accounted"]
+    offline = _run(bag, tmp_path / "rf", model)["frames"]  # nothing waits offline: no partner in the bag
+    assert offline["skipped"] == {"sync_image_unmatched": 1} and offline["processed"] == 4
 
 
 def test_truncated_bag_is_a_clear_error(setup, tmp_path, capsys):

@@ -23,6 +23,7 @@ HEADINGS = (
     "## Roofline",
     "## Node overhead",
     "## Decode + viewpoint solve + keypoint ids",
+    "## Crop cost: perspective-correct vs affine",
     "## Bag tools",
     "## Synthetic generation and training",
 )

@@ -20,6 +20,7 @@ from starmap_ros.runtime.input_gate import (
     InputGate,
     LatestFrameSlot,
     MatchedPair,
+    StampIndexPairing,
     StampSynchronizer,
     jump_limit_s,
     jump_message,
@@ -343,3 +344,37 @@ def test_gate_takes_another_pairing_strategy():
     assert gate.add_detections(0, NOW, "det0").dropped == "detections_zero_stamp"  # the checks stay
     counts = gate.counts()
     assert counts["released"] == 1 and counts["sync_image_stale"] == 0 and gate.pending() == (1, 0)
+
+
+# --- offline pairing over a whole recording (starmap-bag's default) ------------------------------------------
+def test_stamp_index_pairs_late_detections_exactly_whatever_the_order():
+    gate = InputGate.by_stamp_index(0.05)
+    for stamp in (3 * MS, 1 * MS, 2 * MS):  # logged out of order, one of them late
+        assert gate.add_detections(stamp, 0, f"d{stamp}").pairs == ()
+    released = [gate.add_image(stamp, 0, f"i{stamp}").pairs for stamp in (1 * MS, 2 * MS, 3 * MS)]
+    assert [tuple(p) for (p,) in released] == [("i1000000", "d1000000", 1 * MS), ("i2000000", "d2000000", 2 * MS),
+                                               ("i3000000", "d3000000", 3 * MS)]
+    counts = gate.counts()
+    assert counts["released"] == 3 and counts["sync_image_unmatched"] == 0 and gate.pending() == (0, 0)
+
+
+def test_stamp_index_exact_beats_nearer_slop_and_unmatched_images_are_counted():
+    pairing = StampIndexPairing(0.010)
+    pairing.add_detections(100 * MS, "exact")
+    pairing.add_detections(104 * MS, "near")
+    pairing.add_detections(100 * MS, "repeat")  # a second set with an indexed stamp is never used
+    assert pairing.add_image(100 * MS, "a")[0].detections == "exact"
+    assert pairing.add_image(107 * MS, "b")[0].detections == "near"  # nearest within 10 ms
+    assert pairing.add_image(102 * MS, "c")[0].detections == "exact"  # tie (2 ms each way) -> earlier stamp
+    assert pairing.add_image(120 * MS, "d") == []  # 16 ms from the nearest: beyond the slop
+    counters = pairing.counters()
+    assert counters["image_unmatched"] == 1 and counters["matched"] == 3
+    assert counters["detections_unmatched"] == 1  # only the repeat; both indexed sets were used
+
+
+def test_stamp_index_without_slop_is_exact_only_and_rejects_bad_slop():
+    pairing = StampIndexPairing(0.0)
+    pairing.add_detections(5 * MS, "d")
+    assert pairing.add_image(5 * MS + 1, "i") == [] and pairing.add_image(5 * MS, "j")[0].image == "j"
+    with pytest.raises(ValueError, match="slop_s"):
+        StampIndexPairing(-1.0)

@@ -40,7 +40,8 @@ def test_paper_preset_matches_the_paper_size():
 
 
 def test_presets_are_valid_and_ordered_by_cost():
-    params = {name: count_parameters(StackedHourglass(c)) for name, c in PRESETS.items()}
+    params = {name: count_parameters(StackedHourglass(c)) for name, c in PRESETS.items()
+              if isinstance(c, HourglassConfig)}
     assert params["tiny"] < params["cpu_small"] < params["cpu_medium"] < params["paper"]
     for config in PRESETS.values():
         assert config.input_size == 4 * config.output_size

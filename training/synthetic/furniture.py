@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from starmap_ros.core.geometry import rot_x, rot_z
+from starmap_ros.core.symmetry import Symmetry
 from training.synthetic.instance import Instance, InstanceBuilder, random_material
 from training.synthetic.shapes import Material, box, box_corner, convex_hull, cylinder
 
@@ -160,12 +161,14 @@ def build_diningtable(seed: int) -> Instance:
         half = (r - radius) * 0.75
         if base < 0.35:
             add_spoke_base(b, rng, 4, r * rng.uniform(0.45, 0.7), h - t, leg_mat)
+            b.symmetry(Symmetry.discrete(4))  # a round top on 4 spokes 90 degrees apart
         elif base < 0.6:
             add_legs(b, rng, tuple(_ROUND_TRIPOD), half, half, h - t, radius, leg_mat,
-                     positions=_ROUND_TRIPOD)
+                     positions=_ROUND_TRIPOD)  # 3-fold: not a symmetry the targets fold (k = 2 or 4)
         else:
             diag = {s: (fx / np.sqrt(2), fy / np.sqrt(2)) for s, (fx, fy) in LEG_SLOTS.items()}
             add_legs(b, rng, CORNERS, half, half, h - t, radius, leg_mat, positions=diag)
+            b.symmetry(Symmetry.discrete(4))  # 4 legs on the diagonals of a round top
         return b.build()
     w = rng.uniform(0.8, 1.8)
     d = w * rng.uniform(0.45, 0.9)
@@ -184,6 +187,8 @@ def build_diningtable(seed: int) -> Instance:
         add_legs(b, rng, CORNERS + ("front_center", "back_center"), half_x, half_y, h - t, radius, leg_mat)
     else:
         add_legs(b, rng, CORNERS, half_x, half_y, h - t, radius, leg_mat)
+    # w > d always and every base above maps onto itself under a half turn (spokes at 0/90/180/270 degrees)
+    b.symmetry(Symmetry.discrete(2))
     return b.build()
 
 
@@ -268,7 +273,9 @@ def build_bench(seed: int) -> Instance:
         radius = rng.uniform(0.02, 0.04)
         slots = CORNERS + (("front_center", "back_center") if w > 1.5 and rng.random() < 0.6 else ())
         add_legs(b, rng, slots, w / 2 - inset, d / 2 - radius - 0.01, h - t, radius, leg_mat)
-    if rng.random() < 0.6:
+    if rng.random() >= 0.6:  # no back rest: seat and legs map onto themselves under a half turn
+        b.symmetry(Symmetry.discrete(2))
+    else:
         bh, bt = rng.uniform(0.25, 0.45), rng.uniform(0.025, 0.05)
         back_c, back_s = (0.0, d / 2 - bt / 2, h + bh / 2 + 0.04), (w * rng.uniform(0.9, 1.0), bt, bh)
         b.part("back", box(back_c, back_s), mat)

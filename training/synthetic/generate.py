@@ -14,6 +14,10 @@ range and an off-centre object, labelled in the virtual camera of its perspectiv
 (``training.synthetic.wide``; records carry ``extra["crop"] = "perspective"`` and R_v). Without the flag the
 output, the manifest's config included, is what it always was.
 
+Dense surface targets (``--dense``, off by default): each sample also gets ``images/<split>/<index>_depth.png``,
+the object's optical depth as uint16 (``training.dense_targets``; records carry ``extra["depth_image"]`` and
+``extra["depth_scale"]``). Without the flag nothing of it is written and the manifest is unchanged.
+
 Splits: train / val / test cycle through the seen categories, ``novel`` through ``NOVEL_CATEGORIES`` (held
 out entirely). Every sample has its own random generator seeded by (seed, split, index), so the output is
 byte-identical for the same arguments whatever the number of workers. Workers are processes that are
@@ -36,9 +40,10 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from training.dense_targets import DEPTH_SCALE, encode_depth
 from training.records import SPLITS, SampleRecord, write_records
 from training.synthetic.categories import NOVEL_CATEGORIES, SEEN_CATEGORIES
-from training.synthetic.scene import SampleConfig, generate_sample
+from training.synthetic.scene import SampleConfig, generate_sample_frame
 from training.synthetic.templates import DEFAULT_INSTANCES, compute_templates, write_templates
 from training.synthetic.wide import WideCameraConfig
 
@@ -65,6 +70,7 @@ class GenerateConfig:
     wide_fov_deg: tuple[float, float] | None = None
     wide_offset: float = WideCameraConfig.offset
     wide_span: tuple[float, float] = WideCameraConfig.span
+    dense: bool = False
 
     def __post_init__(self) -> None:
         bad = {s: n for s, n in self.counts().items() if n < 0}
@@ -95,6 +101,8 @@ class GenerateConfig:
         fields = asdict(self)
         if self.wide_fov_deg is None:
             fields = {k: v for k, v in fields.items() if k not in WIDE_FIELDS}
+        if not self.dense:
+            fields.pop("dense")
         fields = json.loads(json.dumps(fields))  # tuples as lists, as they come back from the manifest
         return {**fields, "version": GENERATOR_VERSION, "seen_categories": list(SEEN_CATEGORIES),
                 "novel_categories": list(NOVEL_CATEGORIES)}
@@ -119,11 +127,28 @@ def image_path(split: str, index: int, image_format: str) -> str:
 
 def render_sample(config: GenerateConfig, split: str, index: int) -> tuple[np.ndarray, SampleRecord]:
     """Sample ``index`` of ``split``: RGB image (size, size, 3) uint8 and its complete record."""
+    image, record, _ = render_sample_depth(config, split, index)
+    return image, record
+
+
+def depth_path(split: str, index: int) -> str:
+    """The ``--dense`` depth image's path relative to the cache root."""
+    return f"images/{split}/{index:06d}_depth.png"
+
+
+def render_sample_depth(config: GenerateConfig, split: str, index: int
+                        ) -> tuple[np.ndarray, SampleRecord, np.ndarray | None]:
+    """``render_sample`` and, with ``config.dense``, the object's uint16 depth map (else None)."""
     categories = split_categories(split)
     category = categories[index % len(categories)]
-    image, record = generate_sample(category, sample_rng(config.seed, split, index), config.size,
-                                    config.sample_config())
-    return image, replace(record, image_path=image_path(split, index, config.image_format), split=split)
+    image, record, frame = generate_sample_frame(category, sample_rng(config.seed, split, index), config.size,
+                                                 config.sample_config())
+    record = replace(record, image_path=image_path(split, index, config.image_format), split=split)
+    if not config.dense:
+        return image, record, None
+    depth = encode_depth(np.where(frame.labels == 0, frame.depth, np.inf))
+    extra = {**record.extra, "depth_image": depth_path(split, index), "depth_scale": DEPTH_SCALE}
+    return image, replace(record, extra=extra), depth
 
 
 def write_image(path: Path, image: np.ndarray) -> None:
@@ -137,8 +162,10 @@ def _render_chunk(task) -> tuple[str, int, list[SampleRecord]]:
     config, out, split, start, stop = task
     records = []
     for index in range(start, stop):
-        image, record = render_sample(config, split, index)
+        image, record, depth = render_sample_depth(config, split, index)
         write_image(Path(out) / record.image_path, image)
+        if depth is not None and not cv2.imwrite(str(Path(out) / record.extra["depth_image"]), depth):
+            raise OSError(f"could not write depth image {record.extra['depth_image']}")
         records.append(record)
     return split, start, records
 
@@ -273,6 +300,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--wide-span", type=float, nargs=2, metavar=("LOW", "HIGH"),
                         default=WideCameraConfig.span,
                         help="with --wide-fov-deg: object diameter over the image width, range")
+    parser.add_argument("--dense", action="store_true",
+                        help="also write each object's uint16 depth map for dense surface targets "
+                             "(training.train --dense-targets; default: off)")
     parser.add_argument("--chunk", type=int, default=25, help="samples per worker task")
     parser.add_argument("--overwrite", action="store_true",
                         help="regenerate even if --out holds a cache made with other arguments")
@@ -286,7 +316,7 @@ def main(argv=None) -> int:
         wide_fov = None if args.wide_fov_deg is None else tuple(args.wide_fov_deg)
         config = GenerateConfig(args.train, args.val, args.test, args.novel, args.size, args.seed,
                                 args.image_format, args.template_instances, wide_fov, args.wide_offset,
-                                tuple(args.wide_span))
+                                tuple(args.wide_span), args.dense)
         manifest = generate_dataset(args.out, config, args.workers, args.chunk, args.overwrite,
                                     progress=not args.quiet)
     except ValueError as exc:

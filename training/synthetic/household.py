@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from starmap_ros.core.symmetry import Symmetry
 from training.synthetic.furniture import CORNERS, SIDES, add_legs, leg_names
 from training.synthetic.instance import Instance, InstanceBuilder, random_material
 from training.synthetic.shapes import box, box_corner, convex_hull, cylinder
@@ -130,6 +131,7 @@ def _bottle_label(b: InstanceBuilder, rng, r: float, z0: float, z1: float) -> No
     points = np.vstack([np.c_[arc, np.full(9, z0)], np.c_[arc, np.full(9, z1)]])
     b.part("label", convex_hull(points), random_material(rng, "bright", textured=0.8))
     b.keypoint("label_center", (0.0, -rr, (z0 + z1) / 2))
+    b.feature("label", np.vstack([points, np.c_[arc, np.full(9, (z0 + z1) / 2)]]))
 
 
 def build_bottle(seed: int) -> Instance:
@@ -152,9 +154,11 @@ def build_bottle(seed: int) -> Instance:
     for name, (fx, fy) in _RIM.items():
         b.keypoint(f"shoulder_{name}", (fx * r, fy * r, h))
         b.keypoint(f"bottom_{name}", (fx * r0, fy * r0, 0.0))
+    breaking = []  # features that break the body's turn symmetry while in view
     if rng.random() < 0.7:
         z0 = h * rng.uniform(0.15, 0.35)
         _bottle_label(b, rng, max(r, r0), z0, z0 + h * rng.uniform(0.3, 0.55))
+        breaking.append("label")
     if rng.random() < 0.2:  # a jug handle on the back
         t, z0, z1 = r * 0.25, h * rng.uniform(0.3, 0.45), h * rng.uniform(0.75, 0.95)
         y_out = max(r, r0) + r * rng.uniform(0.5, 0.9)
@@ -163,6 +167,9 @@ def build_bottle(seed: int) -> Instance:
             b.part("handle_arm", box((0, (r * 0.8 + y_out) / 2, z), (t, y_out - r * 0.8, t)), glass)
         b.keypoint("handle_top", (0.0, y_out, z1))
         b.keypoint("handle_bottom", (0.0, y_out, z0))
+        b.feature("handle", [(0.0, y_out, z) for z in np.linspace(z0, z1, 5)])
+        breaking.append("handle")
+    b.symmetry(Symmetry.continuous("+".join(breaking)))  # every part is a body of revolution about z
     return b.build()
 
 

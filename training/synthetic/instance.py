@@ -9,6 +9,11 @@ moving mesh and keypoints together, so canonical coordinates lie in [-0.5, 0.5].
 Each keypoint carries a ``slack`` (canonical units): how far inside its part's surface the point may sit from
 the viewer's side, e.g. the radius of a leg whose bottom-cap centre is the keypoint. Visibility tests accept
 that much extra depth, so a leg tip counts as visible whenever the leg's end is in view.
+
+Each instance declares its symmetry about the canonical up axis (``starmap_ros.core.symmetry.Symmetry``,
+geometry only: textures, which the network cannot use as an orientation cue, are ignored) and the canonical
+sample points of the features that break it (``features``: name -> (M, 3)), so a scene can tell per view
+whether the breaking feature (a bottle's label, a jug's handle) is in sight.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from starmap_ros.core.symmetry import NO_SYMMETRY, Symmetry
 from training.synthetic.shapes import Material, Mesh, Part
 
 TEXTURE_COUNT = 24  # size of the renderer's texture pool; index 0 is plain (untextured) white
@@ -29,6 +35,8 @@ class Instance:
 
     ``names`` follow the order of the category's full list; an instance has a subset of that list.
     ``seed`` is the instance's own seed, so ``build_instance(category, seed)`` rebuilds it exactly.
+    ``symmetry`` about the canonical z axis; ``features``: (name, (M, 3) canonical points) of the features that
+    break it (the names ``symmetry.broken_by`` lists, joined by "+").
     """
 
     category: str
@@ -37,6 +45,8 @@ class Instance:
     names: tuple[str, ...]
     points: np.ndarray
     slack: np.ndarray
+    symmetry: Symmetry = NO_SYMMETRY
+    features: tuple[tuple[str, np.ndarray], ...] = ()
 
     @property
     def instance_id(self) -> str:
@@ -56,6 +66,17 @@ class InstanceBuilder:
         self.seed = seed
         self._parts: list[Part] = []
         self._points: dict[str, tuple[np.ndarray, float]] = {}
+        self._symmetry = NO_SYMMETRY
+        self._features: dict[str, np.ndarray] = {}
+
+    def symmetry(self, symmetry: Symmetry) -> None:
+        """Declare the instance's symmetry about the canonical up axis (builder units are fine: z is up)."""
+        self._symmetry = symmetry
+
+    def feature(self, name: str, points) -> None:
+        """Canonical sample points (M, 3) of a symmetry-breaking feature; repeated calls add points."""
+        new = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        self._features[name] = np.vstack([self._features[name], new]) if name in self._features else new
 
     def part(self, name: str, mesh: Mesh, material: Material) -> None:
         self._parts.append(Part(name, mesh, material))
@@ -73,7 +94,13 @@ class InstanceBuilder:
         names = tuple(n for n in self.names if n in self._points)
         points = np.array([self._points[n][0] for n in names])
         slack = np.array([self._points[n][1] for n in names])
-        return normalise(Instance(self.category, self.seed, tuple(self._parts), names, points, slack))
+        broken = tuple(n for n in self._symmetry.broken_by.split("+") if n)
+        missing = [n for n in broken if n not in self._features]
+        if missing:
+            raise ValueError(f"{self.category}: symmetry broken by {missing} without feature points")
+        features = tuple((n, self._features[n]) for n in broken)
+        return normalise(Instance(self.category, self.seed, tuple(self._parts), names, points, slack,
+                                  self._symmetry, features))
 
 
 def normalise(instance: Instance) -> Instance:
@@ -87,8 +114,9 @@ def normalise(instance: Instance) -> Instance:
     scale = 1.0 / extent
     parts = tuple(Part(p.name, p.mesh.transformed(scale, -centre * scale), p.material)
                   for p in instance.parts)
+    features = tuple((name, (points - centre) * scale) for name, points in instance.features)
     return Instance(instance.category, instance.seed, parts, instance.names,
-                    (instance.points - centre) * scale, instance.slack * scale)
+                    (instance.points - centre) * scale, instance.slack * scale, instance.symmetry, features)
 
 
 _COLOR_KINDS = {

@@ -8,7 +8,9 @@ shift of the object's image position. Pixels: 0-based, u = column, v = row (see 
 Visibility: a keypoint is visible when it projects inside the image and, at one of the 2 x 2 pixel centres
 around its projection, the z-buffer is not nearer than the keypoint's optical depth minus a tolerance
 (``VISIBILITY_TOLERANCE`` + the keypoint's slack + 1.5 pixel footprints). Otherwise it is hidden, by the
-object itself or, if the nearest pixel shows another body, by that body (``occluded``).
+object itself or, if the nearest pixel shows another body, by that body (``occluded``). The same test on
+the sample points of a symmetry-breaking feature (a bottle's label) gives the view's effective symmetry
+(records' ``extra["symmetry"]`` and ``extra["view_symmetry"]``, ``starmap_ros.core.symmetry`` text form).
 """
 
 from __future__ import annotations
@@ -183,6 +185,18 @@ def keypoint_visibility(uv: np.ndarray, z: np.ndarray, slack: np.ndarray, frame:
     return visible, hidden_by_other
 
 
+def view_symmetry(obj: SceneObject, label: int, frame: Frame, camera: Camera) -> str:
+    """The symmetry of this view in text form: the instance's, or "none" while any sample point of a feature
+    that breaks it (``Instance.features``) passes the keypoint visibility test in ``frame``."""
+    inst = obj.instance
+    seen = False
+    for _name, points in inst.features:
+        uv, z = camera.project(obj.to_view(points))
+        visible, _ = keypoint_visibility(uv, z, np.zeros(len(points)), frame, label, camera)
+        seen = seen or bool(visible.any())
+    return inst.symmetry.effective(seen).to_text()
+
+
 def object_record(obj: SceneObject, label: int, frame: Frame, camera: Camera,
                   num_occluders: int) -> SampleRecord:
     """The annotation of one rendered object (image_path empty, split "train": the caller sets both)."""
@@ -217,7 +231,8 @@ def object_record(obj: SceneObject, label: int, frame: Frame, camera: Camera,
         extra={"translation": [round(float(v), 6) for v in obj.translation],
                "center_2d": [round(float(v), 4) for v in centre_uv[0]], "visible_pixels": int(len(xs)),
                "hidden_by_other": int(hidden_by_other.sum()), "num_occluders": num_occluders,
-               "instance_seed": inst.seed},
+               "instance_seed": inst.seed, "symmetry": inst.symmetry.to_text(),
+               "view_symmetry": view_symmetry(obj, label, frame, camera)},
     )
 
 
@@ -262,6 +277,14 @@ def generate_sample(category: str, rng: np.random.Generator, size: int = 256,
     The record has image_path "" and split "train" (set them with ``dataclasses.replace``). Views with
     fewer than ``config.min_visible_keypoints`` visible keypoints are redrawn (up to ``config.max_tries``).
     """
+    image, record, _ = generate_sample_frame(category, rng, size, config, renderer)
+    return image, record
+
+
+def generate_sample_frame(category: str, rng: np.random.Generator, size: int = 256,
+                          config: SampleConfig | None = None, renderer: Renderer | None = None
+                          ) -> tuple[np.ndarray, SampleRecord, Frame]:
+    """``generate_sample`` and the rendered Frame (depth, labels; the object is label 0)."""
     config = replace(config or SampleConfig(), size=size)
     for attempt in range(config.max_tries):
         instance = build_instance(category, int(rng.integers(0, 2**31 - 1)))
@@ -275,9 +298,9 @@ def generate_sample(category: str, rng: np.random.Generator, size: int = 256,
         occluders = sample_occluders(rng, camera, obj, count)
         background = random_background(rng, size, size)
         light = sample_light(rng, config.shadow_prob)
-        image, (record,), _ = render_scene([obj], camera, background, occluders, light, renderer)
+        image, (record,), frame = render_scene([obj], camera, background, occluders, light, renderer)
         if config.wide is not None:
             record = label_virtual_camera(record, rotation, translation, instance.points, camera)
         if sum(record.visible) >= config.min_visible_keypoints or attempt == config.max_tries - 1:
-            return _post_process(rng, image, config), record
+            return _post_process(rng, image, config), record, frame
     raise AssertionError("unreachable")

@@ -1,0 +1,152 @@
+"""Calibration data for the orientation confidence from held-out renders, through the evaluation's pipeline.
+
+    python -m training.confidence_data --model starmap_ros/models/starmap_default.onnx --data data/confidence \\
+        --split val test novel --out data/confidence/features.npz
+
+Each object of the named splits goes through the evaluation's per-object path (``training.eval_objects``:
+``prepare_record`` crops it as the node does, one batched model call, ``decode_variants`` decodes it with
+``StarMapPipeline.process_outputs``), and its "predicted/depth" result, the one the node publishes, gives:
+``features`` (``core.confidence.object_confidence_features``; NaN without an estimate), ``errors`` (the
+evaluation's geodesic rotation error, radians; NaN without an estimate) and ``error_vectors``
+``so3_log(R_true @ R_pred^T)`` of the optical-frame rotations (rad, optical x, y, z axes). The .npz is
+``training.calibrate``'s format: ``split`` holds the role (objects of ``--fit-splits`` are ``train`` (logistic
+fit) or, a seeded ``--calib-fraction`` of them, ``calib`` (isotonic and covariance); every other split is
+``test``) and ``group`` the data split the object came from (the per-split figures). Also ``category``,
+``status`` (the pipeline's) and ``source`` (the data folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from starmap_ros.core.confidence import FEATURE_NAMES, object_confidence_features
+from starmap_ros.core.geometry import rotation_error, so3_log, view_to_optical
+from starmap_ros.runtime.results import ObjectResult
+from training.eval_objects import EvalConfig, decode_variants, evaluation_pipeline, prepare_record
+from training.records import SampleRecord, read_records
+
+PREDICTED_KEY = "predicted/depth"  # what the node publishes: predicted channels, depth (similarity) solver
+
+
+def object_row(result: ObjectResult | None, record: SampleRecord) -> tuple[np.ndarray, float, np.ndarray, str]:
+    """(features (F,), error rad, error vector (3,) rad, status) of one object; NaN without an estimate."""
+    nan_features = np.full(len(FEATURE_NAMES), np.nan)
+    if result is None:
+        return nan_features, float("nan"), np.full(3, np.nan), "rejected_box"
+    if result.rotation_view is None:
+        return nan_features, float("nan"), np.full(3, np.nan), result.status
+    features = object_confidence_features(result)
+    true_view = record.rotation()
+    error = float(rotation_error(result.rotation_view, true_view))
+    vector = so3_log(view_to_optical(true_view) @ view_to_optical(result.rotation_view).T)
+    return (nan_features if features is None else features), error, np.asarray(vector, dtype=np.float64), \
+        result.status
+
+
+def records_rows(runner, records: list[SampleRecord], root: str, templates, config: EvalConfig) -> list[tuple]:
+    """``object_row`` of every record, ``config.batch_size`` crops per model call (the evaluation's loop)."""
+    pipeline = evaluation_pipeline(runner, templates, config)
+    rows = []
+    for begin in range(0, len(records), config.batch_size):
+        prepared = [prepare_record(pipeline, r, root, config) for r in records[begin : begin + config.batch_size]]
+        cropped = [p for p in prepared if p.has_crop]
+        results: dict[int, ObjectResult] = {}
+        if cropped:
+            outputs = np.asarray(pipeline.runner.run(np.concatenate([p.crops.batch for p in cropped])))
+            decoded = decode_variants(pipeline, outputs, cropped, config)[PREDICTED_KEY]
+            results = {id(p): r for p, r in zip(cropped, decoded)}
+        rows += [object_row(results.get(id(p)), p.record) for p in prepared]
+    return rows
+
+
+def assign_roles(groups: np.ndarray, fit_splits, calib_fraction: float, seed: int) -> np.ndarray:
+    """Role per object: ``train`` / ``calib`` for the fit splits (a seeded random ``calib_fraction`` is calib),
+    ``test`` for the rest."""
+    rng = np.random.default_rng(seed)
+    fit = np.isin(groups, list(fit_splits))
+    roles = np.where(fit, "train", "test").astype("<U5")
+    roles[fit & (rng.random(len(groups)) < calib_fraction)] = "calib"
+    return roles
+
+
+def collect(runner, data_dirs, splits, templates_for, config: EvalConfig, max_objects: int | None = None) -> dict:
+    """The .npz arrays (without roles) of every ``split`` of every data folder (missing split files skipped)."""
+    rows, groups, categories, sources = [], [], [], []
+    for data in data_dirs:
+        for split in splits:
+            path = os.path.join(data, f"{split}.jsonl")
+            if not os.path.isfile(path):
+                print(f"confidence_data: no {path}; split {split!r} skipped", file=sys.stderr)
+                continue
+            records = read_records(path)[:max_objects]
+            rows += records_rows(runner, records, data, templates_for(data), config)
+            groups += [split] * len(records)
+            categories += [r.category for r in records]
+            sources += [str(data)] * len(records)
+    if not rows:
+        raise ValueError(f"none of the splits {list(splits)} exist in {list(map(str, data_dirs))}")
+    return {"features": np.stack([r[0] for r in rows]), "errors": np.array([r[1] for r in rows]),
+            "error_vectors": np.stack([r[2] for r in rows]), "status": np.array([r[3] for r in rows]),
+            "group": np.array(groups), "category": np.array(categories), "source": np.array(sources),
+            "feature_names": np.array(FEATURE_NAMES)}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m training.confidence_data", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", required=True, help="ONNX model (run with ONNX Runtime, as the node does)")
+    p.add_argument("--data", required=True, nargs="+", help="data cache folder(s) with <split>.jsonl and images")
+    p.add_argument("--split", nargs="+", default=["val", "test", "novel"],
+                   help="splits to read (default: val test novel; a missing split file is skipped)")
+    p.add_argument("--fit-splits", nargs="*", default=["val"],
+                   help="splits whose objects fit the model (roles train / calib); the rest are test (default: val)")
+    p.add_argument("--calib-fraction", type=float, default=0.5,
+                   help="fraction of the fit objects used for the isotonic step and the covariance (default 0.5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the train / calib assignment")
+    p.add_argument("--out", required=True, type=Path, help=".npz to write (training.calibrate's format)")
+    p.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads")
+    p.add_argument("--batch-size", type=int, default=32, help="crops per inference call")
+    p.add_argument("--threshold", type=float, default=0.05, help="starmap peak threshold (the node's default)")
+    p.add_argument("--max-objects", type=int, default=None, help="read only the first N objects per split")
+    return p
+
+
+def main(argv=None) -> int:
+    from starmap_ros.runtime.session import StarMapSession
+    from training.evaluate import PredictorRunner, resolve_templates
+    from training.train import target_sigma
+
+    args = build_parser().parse_args(argv)
+    if not 0.0 <= args.calib_fraction < 1.0:
+        print("confidence_data: --calib-fraction must be in [0, 1) (the train role needs objects)", file=sys.stderr)
+        return 2
+    session = StarMapSession(args.model, threads=args.threads)
+    runner = PredictorRunner(session.spec, session.run)
+    trained_sigma = session.spec.config().get("train_config", {}).get("sigma")
+    config = EvalConfig(threshold=args.threshold, batch_size=args.batch_size,
+                        sigma=target_sigma(trained_sigma, session.spec.output_size))
+
+    def templates_for(data: str):
+        return resolve_templates(argparse.Namespace(templates=None, data=data), session.spec)[0]
+
+    try:
+        arrays = collect(runner, args.data, args.split, templates_for, config, args.max_objects)
+    except ValueError as error:
+        print(f"confidence_data: {error}", file=sys.stderr)
+        return 2
+    arrays["split"] = assign_roles(arrays["group"], args.fit_splits, args.calib_fraction, args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(args.out, **arrays)
+    estimated = np.isfinite(arrays["errors"])
+    summary = {role: int(np.sum(arrays["split"] == role)) for role in ("train", "calib", "test")}
+    print(f"confidence_data: {len(estimated)} objects ({int(estimated.sum())} with an estimate), roles {summary}, "
+          f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

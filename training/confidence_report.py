@@ -1,0 +1,88 @@
+"""The evaluation report's "Confidence" section: the held-out calibration figures of the model's confidence JSON.
+
+``python -m training.calibrate`` stores its held-out metrics (per group: n, P(error < 30 deg), ECE, AUROC,
+Acc@pi/6 against coverage and the reliability bins) in the confidence model's ``info``; the evaluation report
+(``training.eval_report``) shows them as a table and draws one reliability diagram per group from the stored
+bins, whenever the evaluated ONNX model has a ``<model stem>.confidence.json`` beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from typing import Any
+
+from starmap_ros.core.tables import markdown_table
+
+
+def _f(value: Any, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def confidence_model_info(model_path: str | None) -> dict[str, Any] | None:
+    """The fit info (with ``path``) of the confidence JSON beside the model
+    (``runtime.refine.confidence_model_path``), or None when there is none or it holds no metrics."""
+    from starmap_ros.runtime.refine import confidence_model_path
+
+    if not model_path or not str(model_path).endswith(".onnx"):
+        return None
+    path = confidence_model_path(model_path)
+    if not path.is_file():
+        return None
+    info = json.loads(path.read_text(encoding="utf-8")).get("info", {})
+    return {"path": str(path), **info} if isinstance(info.get("metrics"), dict) else None
+
+
+def _groups(info: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """(label, metrics) of "all" and each group, in the stored order."""
+    return [(name.replace("group:", ""), m) for name, m in info["metrics"].items() if isinstance(m, dict)]
+
+
+def confidence_lines(info: dict[str, Any] | None) -> list[str]:
+    """Markdown lines of the section (empty without a confidence model)."""
+    if not info:
+        return []
+    header = ["objects", "n", "P(error < 30 deg)", "ECE", "AUROC", "Acc@pi/6 at 50 %", "at 80 %", "at 100 %"]
+    rows = []
+    for label, m in _groups(info):
+        acc = m.get("acc_at_coverage", {})
+        rows.append([label, str(m["n"]), _f(m["positive_rate"]), _f(m["ece"]), _f(m["auroc"]),
+                     _f(acc.get("0.5")), _f(acc.get("0.8")), _f(acc.get("1.0"))])
+    return ["## Confidence", "",
+            f"Orientation confidence `{info['path']}`: P(rotation error < 30 deg), logistic regression on "
+            f"{info.get('n_train', '?')} objects, isotonic calibration and covariance on {info.get('n_calib', '?')}; "
+            f"figures on the held-out `{info['metrics'].get('evaluated_on', '?')}` objects of its calibration data "
+            "(`make confidence`). ECE over 10 equal-count bins; Acc@pi/6 at x % coverage keeps the x % most "
+            "confident objects. Reliability diagrams: `confidence_<objects>.png`.", "",
+            *markdown_table(header, rows), ""]
+
+
+def write_confidence_plots(info: dict[str, Any] | None, out_dir: str) -> list[str]:
+    """One reliability diagram PNG per group, drawn from the stored bins; returns the paths."""
+    if not info:
+        return []
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for label, m in _groups(info):
+        bins = m.get("reliability")
+        if not bins:
+            continue
+        fig, ax = plt.subplots(figsize=(4.5, 4.5))
+        ax.plot([0, 1], [0, 1], "k--", lw=1, label="perfect calibration")
+        ax.plot([b["mean_confidence"] for b in bins], [b["accuracy"] for b in bins], "o-", label="confidence")
+        ax.set(xlim=(0, 1), ylim=(0, 1), xlabel="predicted P(error < 30 deg)", ylabel="observed fraction",
+               title=f"{label}: ECE {m['ece']:.3f}, AUROC {m['auroc']:.3f} (n = {m['n']})")
+        ax.legend(loc="upper left", fontsize=8)
+        fig.tight_layout()
+        path = os.path.join(out_dir, f"confidence_{label}.png")
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths

@@ -1,0 +1,166 @@
+"""The temporal filter on rendered sequences, with and without it (``python -m training.filter_eval --out DIR``).
+
+Each sequence (``training.sequences``: ``orbit``, a camera moving around still objects, and ``turn``, one object
+turning in front of a still camera) is rendered once, every frame goes through ``StarMapPipeline.process``
+(perspective crops from the camera's K, as the node with camera_info) once, and then through a fresh
+``runtime.refine.FrameRefiner`` per filter setting (``temporal_filter`` none and so3, the confidence model
+beside the ONNX model when there is one), as the node and ``starmap-bag run`` do.
+
+Figures per sequence and setting, over every (frame, object) with ground truth: MedErr (degrees; an object
+without an estimate counts as error pi), Acc@pi/6, and the frame-to-frame jitter: over consecutive frames
+where the object has an output in both, |angle(out_t, out_{t-1}) - angle(true_t, true_{t-1})| (degrees), its
+median (the issue's figure) and mean. Written to ``--out``: ``filter.md`` and ``filter.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from starmap_ros.core.boxes import Boxes
+from starmap_ros.core.geometry import rotation_error
+from starmap_ros.core.so3_filter import FilterConfig
+from starmap_ros.core.tables import markdown_table
+from starmap_ros.runtime.refine import FrameRefiner, RefineConfig
+from training.sequences import SEQUENCE_KINDS, SequenceConfig, SequenceFrame, render_sequence
+
+SETTINGS = ("none", "so3")
+
+
+def sequence_outputs(frames: list[SequenceFrame], results, refiner: FrameRefiner) -> list[dict[int, np.ndarray]]:
+    """Per frame: {scene object index: output rotation (3, 3), optical frame, or None} after the refiner."""
+    out = []
+    for frame, (result, boxes) in zip(frames, results):
+        refined = refiner.refine(result, boxes, frame.stamp_ns)
+        out.append({int(k): o.rotation_optical for k, o in zip(frame.object_indices, refined.objects)})
+    return out
+
+
+def per_object_values(frames: list[SequenceFrame], outputs: list[dict[int, np.ndarray]]
+                      ) -> tuple[list[float], list[float]]:
+    """(errors, jitter) in radians: one error per (frame, object) with ground truth (pi without an output), one
+    jitter value per consecutive pair of frames where the object has an output in both."""
+    errors, jitter = [], []
+    for t, frame in enumerate(frames):
+        truth = dict(zip(frame.object_indices.tolist(), frame.rotations_optical))
+        before_truth = {} if t == 0 else dict(zip(frames[t - 1].object_indices.tolist(),
+                                                  frames[t - 1].rotations_optical))
+        for k, true in truth.items():
+            found = outputs[t].get(k)
+            errors.append(math.pi if found is None else rotation_error(found, true))
+            before = None if t == 0 else outputs[t - 1].get(k)
+            if found is not None and before is not None and k in before_truth:
+                jitter.append(abs(rotation_error(found, before) - rotation_error(true, before_truth[k])))
+    return errors, jitter
+
+
+def figures(errors, jitter) -> dict:
+    """n, MedErr (deg), Acc@pi/6, jitter median / mean (deg) and the number of pairs, from radians."""
+    err = np.asarray(errors, dtype=np.float64)
+    jit = np.degrees(np.asarray(jitter, dtype=np.float64))
+    return {"n": int(err.size), "med_err_deg": float(np.degrees(np.median(err))),
+            "acc_pi6": float(np.mean(err <= math.pi / 6)),
+            "jitter_median_deg": float(np.median(jit)) if jit.size else float("nan"),
+            "jitter_mean_deg": float(np.mean(jit)) if jit.size else float("nan"), "pairs": int(jit.size)}
+
+
+def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filter_config: FilterConfig,
+                       min_confidence: float = 0.0) -> dict:
+    """{sequence name: {setting: figures}} and the pooled figures of every setting under "all"."""
+    report, pooled = {}, {s: ([], []) for s in SETTINGS}  # errors, jitter of every sequence
+    for config in configs:
+        frames = render_sequence(config)
+        results = []
+        for frame in frames:
+            boxes = Boxes(frame.boxes, np.ones(len(frame.boxes)), frame.categories)
+            results.append((pipeline.process(frame.image, boxes, intrinsics=frame.intrinsics), boxes))
+        name = f"{config.kind}_seed{config.seed}"
+        report[name] = {}
+        for setting in SETTINGS:
+            refiner = FrameRefiner.for_model(model_path, RefineConfig(setting, min_confidence, filter_config))
+            errors, jitter = per_object_values(frames, sequence_outputs(frames, results, refiner))
+            report[name][setting] = figures(errors, jitter)
+            pooled[setting][0].extend(errors)  # pairs never cross a sequence boundary
+            pooled[setting][1].extend(jitter)
+        report[name]["confidence"] = refiner.note
+    report["all"] = {s: figures(*pooled[s]) for s in SETTINGS}
+    return report
+
+
+def markdown(report: dict, header: str) -> str:
+    rows = []
+    for name, settings in report.items():
+        if name == "config":
+            continue
+        for setting in SETTINGS:
+            m = settings[setting]
+            rows.append([name, setting, str(m["n"]), f"{m['med_err_deg']:.1f}", f"{m['acc_pi6']:.3f}",
+                         f"{m['jitter_median_deg']:.2f}", f"{m['jitter_mean_deg']:.2f}", str(m["pairs"])])
+        none, so3 = settings["none"]["jitter_median_deg"], settings["so3"]["jitter_median_deg"]
+        rows.append([name, "cut (none / so3)", "", "", "", f"{none / so3:.2f}x" if so3 > 0 else "-", "", ""])
+    table = markdown_table(["sequence", "temporal_filter", "n", "MedErr (deg)", "Acc@pi/6", "jitter median (deg)",
+                            "jitter mean (deg)", "pairs"], rows)
+    return "\n".join([header, "", *table, ""])
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m training.filter_eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", default="", help="ONNX model (default: the shipped starmap_default.onnx)")
+    p.add_argument("--out", required=True, type=Path, help="folder for filter.md and filter.json")
+    p.add_argument("--kinds", nargs="+", choices=SEQUENCE_KINDS, default=list(SEQUENCE_KINDS),
+                   help="sequence kinds (default: orbit turn)")
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="one sequence per kind and seed")
+    p.add_argument("--frames", type=int, default=40, help="frames per sequence")
+    p.add_argument("--rate", type=float, default=10.0, help="frame rate (Hz)")
+    p.add_argument("--arc-deg", type=float, default=40.0, help="orbit: the camera's sweep in degrees")
+    p.add_argument("--turn-deg", type=float, default=90.0, help="turn: the object's turn in degrees")
+    p.add_argument("--gain", type=float, default=FilterConfig.gain, help="filter gain per confidence-1 frame")
+    p.add_argument("--gate-deg", type=float, default=math.degrees(FilterConfig.gate_angle),
+                   help="filter gate in degrees (larger jumps are held back)")
+    p.add_argument("--jump-frames", type=int, default=FilterConfig.jump_frames,
+                   help="consistent held-back frames after which a jump is accepted")
+    p.add_argument("--min-confidence", type=float, default=0.0, help="hide estimates below this confidence")
+    p.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads")
+    return p
+
+
+def main(argv=None) -> int:
+    from starmap_ros.runtime.package_files import resolve_model_path
+    from starmap_ros.runtime.pipeline import StarMapPipeline
+    from starmap_ros.runtime.session import StarMapSession
+
+    args = build_parser().parse_args(argv)
+    model_path = resolve_model_path(args.model)
+    try:
+        filter_config = FilterConfig(gain=args.gain, gate_angle=math.radians(args.gate_deg),
+                                     jump_frames=args.jump_frames)
+        configs = [SequenceConfig(kind=k, frames=args.frames, rate=args.rate, arc_deg=args.arc_deg,
+                                  turn_deg=args.turn_deg, seed=s) for k in args.kinds for s in args.seeds]
+    except ValueError as error:
+        print(f"filter_eval: {error}", file=sys.stderr)
+        return 2
+    pipeline = StarMapPipeline(StarMapSession(model_path, threads=args.threads))
+    report = evaluate_sequences(pipeline, configs, model_path, filter_config, args.min_confidence)
+    report["config"] = {"model": str(model_path), "filter": asdict(filter_config), "frames": args.frames,
+                        "rate_hz": args.rate, "arc_deg": args.arc_deg, "turn_deg": args.turn_deg,
+                        "min_confidence": args.min_confidence}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "filter.json").write_text(json.dumps(report, indent=1) + "\n")
+    header = (f"# Temporal filter on rendered sequences\n\nModel `{model_path}`; filter {asdict(filter_config)}; "
+              f"{args.frames} frames at {args.rate} Hz per sequence; orbit sweep {args.arc_deg} deg, turn "
+              f"{args.turn_deg} deg. MedErr counts an object without an output as error pi; jitter = "
+              f"|angle between consecutive outputs - true change|. Command: `python -m training.filter_eval "
+              f"{' '.join(argv if argv is not None else sys.argv[1:])}`")
+    (args.out / "filter.md").write_text(markdown(report, header))
+    print(markdown(report, header))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
