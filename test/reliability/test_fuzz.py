@@ -1,16 +1,7 @@
-"""Property-based fuzzing of every message conversion, the synchroniser, the settings and the pipeline.
+"""Property-based fuzzing of the synchroniser, the frame slot, the settings and the pipeline.
 
-Each property is run twice: in the default suite with the "starmap-ci" hypothesis profile (60 examples,
-derandomised so CI is reproducible; STARMAP_FUZZ_EXAMPLES overrides the count) and behind
-``@pytest.mark.long`` with "starmap-long" (5000 random examples each; ``make test-long``). The property is
-always the same: the function returns a well-formed result or raises one of its documented error types
-(ImageConversionError, PointCloudError, ValueError), never anything else.
-
-A converter that always raised would pass that property, so each converter's strategy mixes arbitrary inputs
-with valid ones built independently of the converter (pixel bytes laid out by hand, clouds packed with numpy's
-own struct layout, settings inside the declared ranges): a valid input must convert, to the values it was built
-from, and ``fuzz_pair`` also checks that at least ``min_converted`` of all generated inputs converted. The
-``test_fuzz_fails_when_*`` tests show it: with the converter patched to always raise, the property fails.
+The conversions have their own files (test_fuzz_images.py, test_fuzz_clouds.py); the machinery and the two
+profiles (a derandomised CI run and a ``long`` run) are in fuzz_support.py.
 """
 
 from __future__ import annotations

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
@@ -17,7 +16,7 @@ from starmap_ros.ros.detection3d_messages import detection3d_array_message, pose
 from starmap_ros.ros.result_messages import PinholeCamera
 from starmap_ros.ros.vision_msgs_types import DETECTION3D_ARRAY
 from test.ros.result_fixtures import QUARTER_TURN_Z, make_frame, make_object
-from test.ros.vision_msgs_defs import cdr_round_trip, make_header, typestore
+from test.ros.vision_msgs_defs import cdr_round_trip, make_header, rclpy_vision_msgs, typestore
 
 CAMERA = PinholeCamera.assumed((100, 140))  # f = 140, principal point (69.5, 49.5)
 IDS = ("det-a", "", "det-c")
@@ -43,13 +42,7 @@ def build(frame, boxes, header=None, **options):
 
 
 def rclpy_detection3d_array():
-    try:
-        from vision_msgs.msg import Detection3DArray
-    except ImportError:
-        if os.environ.get("STARMAP_REQUIRE_VISION_MSGS") == "1":
-            pytest.fail("vision_msgs is not importable although make test built it (make vision-msgs)")
-        pytest.skip("vision_msgs not built (run make vision-msgs)")
-    return Detection3DArray
+    return rclpy_vision_msgs().Detection3DArray
 
 
 def covariance_of(detection) -> np.ndarray:

@@ -8,13 +8,11 @@ STARMAP_REQUIRE_VISION_MSGS=1, so there a missing build fails instead of skippin
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
-import pytest
-
 from starmap_ros.ros.vision_msgs_types import MSG_DIR, vision_msgs_definitions
+from test.ros.vision_msgs_defs import rclpy_vision_msgs
 
 DOMAIN_ID = 97  # unique among the tests (grep DOMAIN_ID)
 UPSTREAM_HASHES = {
@@ -23,16 +21,6 @@ UPSTREAM_HASHES = {
 MESSAGES_4_1_1 = {"Point2D", "Pose2D", "BoundingBox2D", "BoundingBox2DArray", "BoundingBox3D", "BoundingBox3DArray",
                   "ObjectHypothesis", "ObjectHypothesisWithPose", "Classification", "Detection2D",
                   "Detection2DArray", "Detection3D", "Detection3DArray", "VisionClass", "LabelInfo", "VisionInfo"}
-
-
-def _vision_msgs():
-    try:
-        import vision_msgs.msg as msg
-    except ImportError:
-        if os.environ.get("STARMAP_REQUIRE_VISION_MSGS") == "1":
-            pytest.fail("vision_msgs is not importable although make test built it (make vision-msgs)")
-        pytest.skip("vision_msgs not built (run make vision-msgs)")
-    return msg
 
 
 def test_packaged_definitions_are_the_4_1_1_message_set():
@@ -55,14 +43,14 @@ def _installed_hash(module, name: str) -> str:
 
 
 def test_built_type_hash_equals_upstream():
-    msg = _vision_msgs()
+    msg = rclpy_vision_msgs()
     for name, expected in UPSTREAM_HASHES.items():
         assert _installed_hash(msg, name) == expected
 
 
 def test_rclpy_advertises_the_upstream_hash(monkeypatch):
     """The hash rclpy puts on the wire for a Detection2DArray publisher (graph API, one process, own domain)."""
-    msg = _vision_msgs()
+    msg = rclpy_vision_msgs()
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
     from rclpy.context import Context

@@ -1,20 +1,35 @@
 """rosbags-side message builders for tests and bag tools: vision_msgs (registered from the .msg definitions
 in ``starmap_ros.ros.vision_msgs_types``), headers, and a CDR round trip so tests see what a bag reader sees.
 
-vision_msgs cannot be installed here, so Detection2DArray messages are rosbags dataclasses, serialised to
-CDR and deserialised again; they have the same attributes as rclpy's vision_msgs messages.
+vision_msgs has no wheel, so these Detection2DArray messages are rosbags dataclasses, serialised to CDR and
+deserialised again; they have the same attributes as rclpy's vision_msgs messages. ``rclpy_vision_msgs`` gives
+the rclpy package that ``make vision-msgs`` builds (``make test`` sets STARMAP_REQUIRE_VISION_MSGS=1, so there a
+missing build fails the test instead of skipping it).
 """
 
 from __future__ import annotations
 
 import functools
+import os
 
 import numpy as np
+import pytest
 
 from starmap_ros.ros.vision_msgs_types import DETECTION2D_ARRAY, VISION_MSGS_DEFINITIONS, vision_msgs_typestore
 
 __all__ = ["DETECTION2D_ARRAY", "VISION_MSGS_DEFINITIONS", "cdr_round_trip", "make_detection2d_array",
-           "make_header", "typestore"]
+           "make_header", "rclpy_vision_msgs", "typestore"]
+
+
+def rclpy_vision_msgs():
+    """The rclpy ``vision_msgs.msg`` module; skips the test where it is not built, fails under make test."""
+    try:
+        import vision_msgs.msg as msg
+    except ImportError:
+        if os.environ.get("STARMAP_REQUIRE_VISION_MSGS") == "1":
+            pytest.fail("vision_msgs is not importable although make test built it (make vision-msgs)")
+        pytest.skip("vision_msgs not built (run make vision-msgs)")
+    return msg
 
 
 @functools.lru_cache(maxsize=1)
