@@ -15,12 +15,13 @@ $(STAMP): setup.py setup.cfg package.xml
 
 venv: $(STAMP)
 
-## make vision-msgs: build the packaged vision_msgs interfaces (starmap_ros/interfaces/vision_msgs) into .venv when
-## `import vision_msgs` fails (no wheel exists); a system ROS install keeps its own. Build files go to build/.
+## make vision-msgs: build the packaged interfaces (starmap_ros/interfaces: vision_msgs 4.1.1, tf2_msgs/TFMessage)
+## into .venv where `import vision_msgs` / `import tf2_msgs` fail (no wheels exist); a system ROS install keeps
+## its own. Build files go to build/.
 VISION_MSGS_BUILD := build/vision_msgs
 vision-msgs: venv
-	@$(PY) -c "import vision_msgs.msg" 2>/dev/null && echo "vision_msgs: already importable, nothing to build" \
-		|| bash starmap_ros/interfaces/build_vision_msgs.sh $(VENV) $(VISION_MSGS_BUILD)
+	@$(PY) -c "import vision_msgs.msg, tf2_msgs.msg" 2>/dev/null && echo "interfaces: already importable" \
+		|| bash starmap_ros/interfaces/build_interfaces.sh $(VENV) $(VISION_MSGS_BUILD)
 
 lint: venv
 	$(VENV)/bin/ruff check starmap_ros training test launch
@@ -111,9 +112,10 @@ confidence: venv
 	done
 
 ## make filter-eval: the temporal filter (temporal_filter none vs so3) on rendered orbit and turn sequences;
-## MedErr, Acc@pi/6 and frame-to-frame jitter in reports/filter/filter.md and filter.json.
+## MedErr, Acc@pi/6 and frame-to-frame jitter in reports/filter/filter.md and filter.json. Seeds 10-15: the gain
+## default (core.so3_filter.FilterConfig) was chosen on seeds 0-2.
 filter-eval: venv
-	$(PY) -m training.filter_eval --out reports/filter --kinds orbit turn --seeds 0 1 2 --frames 40
+	$(PY) -m training.filter_eval --out reports/filter --kinds orbit turn --seeds 10 11 12 13 14 15 --frames 40
 
 ## make bench: the benchmark suite; writes BENCHMARKS.md (and bench_out/benchmarks.json). With the training
 ## data present (make data) it also measures the shipped model's FP32 vs INT8 accuracy.

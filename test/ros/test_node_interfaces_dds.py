@@ -18,7 +18,16 @@ import cv2
 import numpy as np
 import pytest
 
-pytest.importorskip("vision_msgs.msg", reason="vision_msgs is built by `make vision-msgs`")
+from test.ros.vision_msgs_defs import rclpy_vision_msgs  # noqa: E402
+
+# make test builds vision_msgs and tf2_msgs (make vision-msgs): there a missing build fails instead of skipping
+pytestmark = pytest.mark.usefixtures("_interfaces_built")
+
+
+@pytest.fixture(scope="module")
+def _interfaces_built():
+    rclpy_vision_msgs()
+    pytest.importorskip("tf2_msgs.msg", reason="tf2_msgs is built by `make vision-msgs`")
 
 from starmap_ros.core.geometry import matrix_from_quaternion, rotation_error  # noqa: E402
 from starmap_ros.ros.dds_env import dds_environment  # noqa: E402
@@ -137,6 +146,7 @@ def test_vision_msgs_detections_keypoints_and_compressed_input_over_dds(tmp_path
     from geometry_msgs.msg import PoseArray
     from rclpy.qos import QoSProfile
     from sensor_msgs.msg import CompressedImage, PointCloud2
+    from tf2_msgs.msg import TFMessage
     from vision_msgs.msg import Detection2DArray, Detection3DArray
 
     from starmap_ros.ros.pointcloud import pointcloud2_to_structured
@@ -144,8 +154,8 @@ def test_vision_msgs_detections_keypoints_and_compressed_input_over_dds(tmp_path
     model, image, boxes = scene
     common = {"model_path": str(model), "detections_type": "vision_msgs", "threads": 1, "sync_slop": 0.0,
               "diagnostics_period": 0.5}
-    raw_node = NodeProcess(write_params_file(tmp_path / "raw.yaml", common), DOMAIN_ID, tmp_path / "raw.log",
-                           cwd=REPO).start()
+    raw_params = write_params_file(tmp_path / "raw.yaml", {**common, "publish_tf": True, "tf_prefix": "obj_"})
+    raw_node = NodeProcess(raw_params, DOMAIN_ID, tmp_path / "raw.log", cwd=REPO).start()
     jpeg_params = write_params_file(tmp_path / "jpeg.yaml", {**common, "image_transport": "compressed"},
                                     node_name="starmap_jpeg")
     jpeg_node = NodeProcess(jpeg_params, DOMAIN_ID, tmp_path / "jpeg.log", ["-r", "__node:=starmap_jpeg"],
@@ -160,6 +170,7 @@ def test_vision_msgs_detections_keypoints_and_compressed_input_over_dds(tmp_path
         out3d = driver.subscribe(Detection3DArray, "/starmap_node/detections")
         keypoints = driver.subscribe(PointCloud2, "/starmap_node/keypoints")
         raw_poses = driver.subscribe(PoseArray, "/starmap_node/poses")
+        tf = driver.subscribe(TFMessage, "/tf")
         jpeg_poses = driver.subscribe(PoseArray, "/starmap_jpeg/poses")
         driver.wait_until(lambda: detections_pub.get_subscription_count() >= 2 and compressed_pub.
                           get_subscription_count() and driver.image_pub.get_subscription_count(), 30.0,
@@ -178,6 +189,7 @@ def test_vision_msgs_detections_keypoints_and_compressed_input_over_dds(tmp_path
         np.testing.assert_allclose(cloud["z"], 1.0)  # unit depth without camera_info and object_sizes
         assert np.all(np.isfinite(cloud["x"])) and np.all(np.isfinite(cloud["y"]))
         raw, jpeg = quaternions(wait_for(raw_poses, stamp, driver)), quaternions(wait_for(jpeg_poses, stamp, driver))
+        _check_tf(driver, tf, stamp, raw)
         assert len(raw) == len(jpeg) == 2
         for q_raw, q_jpeg in zip(raw, jpeg):
             assert (np.linalg.norm(q_raw) > 0) == (np.linalg.norm(q_jpeg) > 0)
@@ -190,6 +202,22 @@ def test_vision_msgs_detections_keypoints_and_compressed_input_over_dds(tmp_path
             driver.close()
         codes = stop_quietly(raw_node), stop_quietly(jpeg_node)
     assert codes == (0, 0), raw_node.log_text() + jpeg_node.log_text()
+
+
+def _check_tf(driver, inbox, stamp, quaternions_xyzw) -> None:
+    """publish_tf: one child frame per object with an estimate, named obj_<class>_<detection id>, parent the
+    image's frame, rotation = the published pose's."""
+    message = driver.wait_until(lambda: [m for m in inbox.messages() if any(
+        t.header.stamp.sec * 1_000_000_000 + t.header.stamp.nanosec == stamp for t in m.transforms)], 10.0,
+        "a /tf message of the frame")[0]
+    by_child = {t.child_frame_id: t for t in message.transforms}
+    expected = {f"obj_box_{i.replace('-', '_')}": q for i, q in zip(IDS, quaternions_xyzw) if np.linalg.norm(q) > 0}
+    assert set(by_child) == set(expected) and expected, (set(by_child), set(expected))
+    for child, q in expected.items():
+        transform = by_child[child]
+        assert transform.header.frame_id == "camera_optical_frame"
+        r = transform.transform.rotation
+        assert angle_deg((r.x, r.y, r.z, r.w), q) < 1e-6
 
 
 def _bad_compressed_images_are_counted(driver, compressed_pub, image, publish_good, publish_detections) -> None:
