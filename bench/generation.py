@@ -6,7 +6,11 @@
   RMSprop) of a preset on batches of ``StarMapDataset`` (read, crop, augment, targets) from a small cache of
   that generator, ``DataLoader(num_workers=0)`` so the loader's own cost shows: loader share = time in
   ``next(batch)`` / (that + the step). ``python -m training.train --workers N`` overlaps the loader with the
-  step in N processes, which on a machine with as many cores as threads mostly moves that share around.
+  step in N processes, which on a machine with as many cores as threads mostly moves that share around;
+- new step vs current step (``measure_step_comparison``, issue 13): the same measurement with the new step's
+  settings (model and batches channels_last, images from the pre-decoded uint8 memmap cache
+  ``training.cache_memmap``, bfloat16 autocast only where the CPU reports AMX / AVX512-BF16) beside the current
+  one, in alternating rounds so both see the same machine load; ``speedup`` = new / current images/s.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ def measure_generation(folder: Path, samples: int, size: int = 256, seed: int = 
     }
 
 
-def _loader(cache: Path, config, batch_size: int, seed: int):
+def _loader(cache: Path, config, batch_size: int, seed: int, image_cache=None):
     import torch
     from torch.utils.data import DataLoader
 
@@ -59,7 +63,8 @@ def _loader(cache: Path, config, batch_size: int, seed: int):
 
     records = read_records(str(cache / "train.jsonl"))
     dataset = StarMapDataset(
-        records, cache, TargetConfig(config.input_size, config.output_size), AugmentConfig(), seed
+        records, cache, TargetConfig(config.input_size, config.output_size), AugmentConfig(), seed,
+        image_cache=image_cache,
     )
     generator = torch.Generator().manual_seed(seed)
     return DataLoader(
@@ -68,12 +73,14 @@ def _loader(cache: Path, config, batch_size: int, seed: int):
 
 
 def measure_training_step(
-    cache: Path, preset: str, batch_size: int, steps: int, threads: int, seed: int = 0
+    cache: Path, preset: str, batch_size: int, steps: int, threads: int, seed: int = 0, new_step: bool = False
 ) -> dict:
     """Images/s of ``steps`` training steps of ``preset`` (after one warm-up) and the loader's share, on the
-    cache ``measure_generation`` wrote (at least ``batch_size`` samples)."""
+    cache ``measure_generation`` wrote (at least ``batch_size`` samples); ``new_step``: the new step's settings
+    (module docstring)."""
     import torch
 
+    from training.cache_memmap import ensure_memmap
     from training.engine import Precision, Progress, train_step
     from training.hourglass import StackedHourglass
     from training.losses import LossConfig
@@ -84,14 +91,18 @@ def measure_training_step(
     config = get_preset(preset)
     torch.manual_seed(seed)
     model = StackedHourglass(config).train()
+    if new_step:
+        model = model.to(memory_format=torch.channels_last)
     optimizer = torch.optim.RMSprop(model.parameters(), lr=2.5e-4)
-    precision, progress, losses = Precision(torch.device("cpu")), Progress(stage=3), LossConfig()
+    precision = Precision(torch.device("cpu"), cpu_bf16="auto" if new_step else "off", channels_last=new_step)
+    image_cache = ensure_memmap(cache, "train") if new_step else None
+    progress, losses = Progress(stage=3), LossConfig()
     loader_ms, step_ms, batches = [], [], iter(())
     for step in range(steps + 1):
         start = time.perf_counter()
         batch = next(batches, None)
         if batch is None:
-            batches = iter(_loader(cache, config, batch_size, seed + step))
+            batches = iter(_loader(cache, config, batch_size, seed + step, image_cache))
             batch = next(batches)
         loaded = time.perf_counter()
         train_step(model, batch, optimizer, 3, losses, precision, progress)
@@ -110,4 +121,24 @@ def measure_training_step(
         "loader_ms": summarize(loader_ms),
         "step_ms": summarize(step_ms),
         "loader_share": float(np.median(np.array(loader_ms) / total)),
+        "step": "new" if new_step else "current",
+        "precision": precision.path,
+        "per_batch_images_per_s": (batch_size * 1e3 / total).tolist(),
     }
+
+
+def measure_step_comparison(cache: Path, preset: str, batch_size: int, steps: int, threads: int,
+                            rounds: int = 2, seed: int = 0) -> dict:
+    """The current and the new training step side by side: ``rounds`` alternating runs of ``steps`` steps each
+    (current first), pooled per variant; ``speedup`` = median images/s new / current."""
+    pooled: dict[str, list[float]] = {"current": [], "new": []}
+    last: dict[str, dict] = {}
+    for _ in range(rounds):
+        for name in ("current", "new"):
+            result = measure_training_step(cache, preset, batch_size, steps, threads, seed, new_step=name == "new")
+            pooled[name] += result.pop("per_batch_images_per_s")
+            last[name] = result
+    for name, rates in pooled.items():
+        last[name]["images_per_s"] = summarize(rates)
+    speedup = float(np.median(pooled["new"]) / np.median(pooled["current"]))
+    return {"current": last["current"], "new": last["new"], "speedup": speedup, "rounds": rounds}

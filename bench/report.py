@@ -67,6 +67,15 @@ def generation_section(gen: dict) -> list[str]:
             f"{fmt(step['images_per_s'], 1)}; loader {fmt(step['loader_ms'], 0)} ms, step "
             f"{fmt(step['step_ms'], 0)} ms per batch; loader share **{step['loader_share'] * 100:.1f}%**"
         )
+    comparison = gen.get("training_step_comparison")
+    if comparison:
+        current, new = comparison["current"]["images_per_s"], comparison["new"]["images_per_s"]
+        lines.append(
+            f"- New training step against the current one ({comparison['rounds']} interleaved rounds each): "
+            f"current **{current['median']:.1f}** {fmt(current, 1)}, new **{new['median']:.1f}** {fmt(new, 1)} "
+            f"images/s: **{comparison['speedup']:.2f}x** (target >= 1.3x; the new step's precision path: "
+            f"{comparison['new'].get('precision', 'see JSON')})"
+        )
     return lines + [""]
 
 

@@ -195,13 +195,15 @@ def _section_bag_tools(plan: Plan, state: dict, results: dict) -> None:
 
 
 def _section_generation(plan: Plan, state: dict, results: dict) -> None:
-    from bench.generation import measure_generation, measure_training_step
+    from bench.generation import measure_generation, measure_step_comparison, measure_training_step
 
     cache = state["out"] / "synthetic"
     samples = max(plan.generation_samples, plan.train_batch)
     synthetic = measure_generation(cache, samples)
     step = measure_training_step(cache, plan.train_preset, plan.train_batch, plan.train_steps, plan.threads)
-    results["generation"] = {"synthetic": synthetic, "training_step": step}
+    # issue 13: the new step (channels_last, memmap cache, bf16 where the CPU has it) against today's, interleaved
+    comparison = measure_step_comparison(cache, plan.train_preset, plan.train_batch, plan.train_steps, plan.threads)
+    results["generation"] = {"synthetic": synthetic, "training_step": step, "training_step_comparison": comparison}
 
 
 def _section_accuracy(plan: Plan, state: dict, results: dict) -> None:

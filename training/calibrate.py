@@ -270,55 +270,23 @@ def evaluate_model(model: ConfidenceModel, data: CalibrationData
     split = next(s for s in ("test", "calib", "train") if np.any(data.split == s))
     held = data.subset(data.split == split)
     p = np.asarray(model.predict(held.features)).reshape(-1)
-    report = {"evaluated_on": split, "all": confidence_metrics(p, held.errors, model.max_error)}
+    report = {"evaluated_on": split}
+    groups = [("all", np.ones(len(p), bool))]
     if held.group is not None:
-        for name in sorted(set(held.group)):
-            mask = held.group == name
-            report[f"group:{name}"] = confidence_metrics(p[mask], held.errors[mask], model.max_error)
+        groups += [(f"group:{name}", held.group == name) for name in sorted(set(held.group))]
+    for name, mask in groups:
+        report[name] = confidence_metrics(p[mask], held.errors[mask], model.max_error)
+        if held.error_vectors is not None:
+            report[name]["covariance"] = covariance_check(model, p[mask], held.error_vectors[mask])
     return report, p, held
 
 
-def plot_reliability(path, probabilities, errors, max_error: float = DEFAULT_MAX_ERROR, bins: int = 10,
-                     title: str = "") -> None:
-    """PNG: reliability diagram (equal-count bins) with ECE, and Acc@max_error against coverage."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    labels = np.asarray(errors) < max_error
-    table = reliability_bins(probabilities, labels, bins)
-    fig, (ax_rel, ax_cov) = plt.subplots(1, 2, figsize=(10, 4.5))
-    ax_rel.plot([0, 1], [0, 1], "k--", lw=1, label="perfect calibration")
-    ax_rel.plot([b["mean_confidence"] for b in table], [b["accuracy"] for b in table], "o-", label="model")
-    ece = expected_calibration_error(probabilities, labels, bins)
-    ax_rel.set(xlim=(0, 1), ylim=(0, 1), xlabel=f"predicted P(error < {math.degrees(max_error):.0f} deg)",
-               ylabel="observed fraction", title=f"reliability (ECE {ece:.3f}, {bins} equal-count bins)")
-    ax_rel.legend(loc="upper left")
-    coverages = np.linspace(0.05, 1.0, 20)
-    ax_cov.plot(coverages * 100, accuracy_at_coverage(probabilities, errors, coverages, max_error), "o-")
-    ax_cov.set(xlabel="coverage (most confident %)", ylabel=f"Acc@{math.degrees(max_error):.0f} deg", ylim=(0, 1.02),
-               title=f"AUROC {auroc(probabilities, labels):.3f}")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def plot_groups(path, probabilities, held: CalibrationData, max_error: float, split: str) -> list[Path]:
-    """The reliability PNG of all evaluated objects at ``path`` and one per group beside it
-    (``<stem>_<group>.png``); returns the paths written."""
-    path = Path(path)
-    plot_reliability(path, probabilities, held.errors, max_error,
-                     title=f"orientation confidence on {split} (n = {len(held.errors)})")
-    paths = [path]
-    for name in [] if held.group is None else sorted(set(held.group)):
-        mask = held.group == name
-        group_path = path.with_name(f"{path.stem}_{name}{path.suffix}")
-        plot_reliability(group_path, probabilities[mask], held.errors[mask], max_error,
-                         title=f"orientation confidence on {split}, group {name} (n = {int(mask.sum())})")
-        paths.append(group_path)
-    return paths
+def covariance_check(model: ConfidenceModel, probabilities, error_vectors) -> dict:
+    """Predicted against observed rotation covariance of a set: the mean of the model's covariance diagonal
+    and the mean squared error vector per optical axis (x, y, z), rad^2."""
+    predicted = np.mean([np.diag(model.rotation_covariance(q)) for q in probabilities], axis=0)
+    return {"predicted_mean_diag_rad2": predicted.tolist(),
+            "observed_mean_sq_rad2": np.mean(np.asarray(error_vectors) ** 2, axis=0).tolist()}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -348,6 +316,8 @@ def main(argv=None) -> int:
     model = ConfidenceModel(**{**model.__dict__, "info": {**model.info, "metrics": report}})
     model.save(args.out)
     if args.plot is not None:
+        from training.confidence_report import plot_groups
+
         for path in plot_groups(args.plot, probabilities, held, model.max_error, report["evaluated_on"]):
             print(f"calibrate: wrote {path}", file=sys.stderr)
     print(json.dumps(report, indent=1))

@@ -7,12 +7,13 @@ Each object of the named splits goes through the evaluation's per-object path (`
 ``prepare_record`` crops it as the node does, one batched model call, ``decode_variants`` decodes it with
 ``StarMapPipeline.process_outputs``), and its "predicted/depth" result, the one the node publishes, gives:
 ``features`` (``core.confidence.object_confidence_features``; NaN without an estimate), ``errors`` (the
-evaluation's geodesic rotation error, radians; NaN without an estimate) and ``error_vectors``
-``so3_log(R_true @ R_pred^T)`` of the optical-frame rotations (rad, optical x, y, z axes). The .npz is
-``training.calibrate``'s format: ``split`` holds the role (objects of ``--fit-splits`` are ``train`` (logistic
-fit) or, a seeded ``--calib-fraction`` of them, ``calib`` (isotonic and covariance); every other split is
-``test``) and ``group`` the data split the object came from (the per-split figures). Also ``category``,
-``status`` (the pipeline's) and ``source`` (the data folder).
+evaluation's geodesic rotation error in the real camera's optical frame, radians; NaN without an estimate)
+and ``error_vectors`` ``so3_log(R_true @ R_pred^T)`` of those rotations (rad, optical x, y, z axes).
+
+The .npz is ``training.calibrate``'s format. ``split`` holds the role: objects of ``--fit-splits`` are
+``train`` (logistic fit) or, a seeded ``--calib-fraction`` of them, ``calib`` (isotonic and covariance; with
+fraction 0 calibrate uses ``train`` for both); every other split is ``test``. ``group`` is the data split the
+object came from (the per-split figures); also ``category``, ``status`` (the pipeline's) and ``source``.
 """
 
 from __future__ import annotations
@@ -38,12 +39,12 @@ def object_row(result: ObjectResult | None, record: SampleRecord) -> tuple[np.nd
     nan_features = np.full(len(FEATURE_NAMES), np.nan)
     if result is None:
         return nan_features, float("nan"), np.full(3, np.nan), "rejected_box"
-    if result.rotation_view is None:
+    if result.rotation_optical is None:
         return nan_features, float("nan"), np.full(3, np.nan), result.status
     features = object_confidence_features(result)
-    true_view = record.rotation()
-    error = float(rotation_error(result.rotation_view, true_view))
-    vector = so3_log(view_to_optical(true_view) @ view_to_optical(result.rotation_view).T)
+    true_optical = view_to_optical(record.camera_rotation())  # the real camera, as the evaluation scores it
+    error = float(rotation_error(result.rotation_optical, true_optical))
+    vector = so3_log(true_optical @ np.asarray(result.rotation_optical).T)
     return (nan_features if features is None else features), error, np.asarray(vector, dtype=np.float64), \
         result.status
 

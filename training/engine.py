@@ -25,14 +25,14 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from starmap_ros.core.geometry import rotation_error
 from starmap_ros.core.metrics import rotation_metrics
-from starmap_ros.core.viewpoint import estimate_rotation
 from training.checkpoint import make_checkpoint, save_checkpoint, unwrap
 from training.distributed import Distributed, broadcast_from_main
 from training.losses import TERM_NAMES, LossConfig, new_channels, starmap_loss, zero_output_channels
+from training.recipe import lr_factor
 from training.run_log import VAL_LOG_COLUMNS, CsvLog
 from training.step import Precision, Progress, to_device, train_step
+from training.val_errors import batch_error_pairs, batch_rotation_errors  # noqa: F401  (this module's API)
 
 NUM_STAGES = 3
 
@@ -105,25 +105,6 @@ def train_one_epoch(
     return False
 
 
-def _numpy(value: Any) -> np.ndarray:
-    return value.detach().cpu().numpy() if torch.is_tensor(value) else np.asarray(value)
-
-
-def batch_rotation_errors(
-    outputs: torch.Tensor, batch: dict[str, Any], threshold: float = 0.05, method: str = "depth"
-) -> list[float]:
-    """Rotation errors (radians, NaN = no solution) of a batch's last-stack outputs (N, 5, G, G), decoded by
-    ``starmap_ros`` without category information. Items with ``viewpoint_valid`` False are left out."""
-    outputs = outputs.detach().float().cpu().numpy()
-    rotations = _numpy(batch["rotation"]).astype(np.float64)
-    valid = _numpy(batch["viewpoint_valid"]).astype(bool) if "viewpoint_valid" in batch else np.ones(len(outputs), bool)
-    errors = []
-    for output, rotation in zip(outputs[valid], rotations[valid]):
-        estimate = estimate_rotation(output, threshold=threshold, method=method)
-        errors.append(np.nan if estimate is None else rotation_error(estimate, rotation))
-    return errors
-
-
 @torch.no_grad()
 def evaluate_loss(
     model: nn.Module,
@@ -137,31 +118,36 @@ def evaluate_loss(
     """Mean loss terms over (up to ``max_batches`` of) ``loader``, model in eval mode.
 
     With ``viewpoint_threshold`` (the peak threshold, 0.05 in the paper) the same pass also decodes every
-    output and adds ``starmap_ros.core.metrics.rotation_metrics`` (acc_pi6, med_err_deg, ...; depth solver).
+    output and adds ``starmap_ros.core.metrics.rotation_metrics`` (acc_pi6, med_err_deg, ...; depth solver), and
+    the same figures of the symmetry-aware errors prefixed ``sym_`` (sym_acc_pi6, sym_med_err_deg, ...).
     """
     was_training = model.training
     model.eval()
     sums = dict.fromkeys(TERM_NAMES, 0.0)
     batches = 0
     errors: list[float] = []
+    aware: list[float] = []
     for i, batch in enumerate(loader):
         if max_batches is not None and i >= max_batches:
             break
         batch = to_device(batch, precision.device)
         with precision.autocast():
             outputs = model(batch["image"])
-        terms = starmap_loss(outputs, batch["target"], batch["mask"], stage, loss_config)
+        terms = starmap_loss(outputs, batch["target"], batch["mask"], stage, loss_config, batch.get("fold_order"))
         for name in TERM_NAMES:
             sums[name] += float(terms[name])
         batches += 1
         if viewpoint_threshold is not None:
-            errors += batch_rotation_errors(outputs[-1], batch, viewpoint_threshold)
+            plain, symmetric = batch_error_pairs(outputs[-1], batch, viewpoint_threshold)
+            errors += plain.tolist()
+            aware += symmetric.tolist()
     model.train(was_training)
     if batches == 0:
         raise ValueError("evaluate_loss: the loader yielded no batches; the validation split may be empty")
     result = {name: value / batches for name, value in sums.items()}
     if viewpoint_threshold is not None:
         result.update(rotation_metrics(np.asarray(errors, dtype=np.float64)))
+        result.update({f"sym_{k}": v for k, v in rotation_metrics(np.asarray(aware, dtype=np.float64)).items()})
     return result
 
 
@@ -201,6 +187,9 @@ class LoopSettings:
     val_every: int = 500
     checkpoint_minutes: float = 10.0
     show_progress: bool = True
+    schedule: str = "step"
+    warmup_steps: int = 0
+    min_lr_factor: float = 0.01
 
 
 @dataclass
@@ -277,16 +266,28 @@ class Curriculum:
             fraction = broadcast_from_main(fraction, r.ddp, r.precision.device)
         return fraction
 
+    def run_fraction(self, progress: Progress) -> float:
+        """The used share of the whole budget (finished stages plus the current one's ``_fraction``)."""
+        b = self.parts.budget
+        sizes = b.seconds if b.timed else b.steps
+        total = float(sum(sizes))
+        done = sum(sizes[: progress.stage - 1]) + min(self._fraction, 1.0) * sizes[progress.stage - 1]
+        return 1.0 if total <= 0 else done / total
+
     def learning_rate(self, progress: Progress) -> float:
         s = self.settings
+        factor = lr_factor(s.schedule, s.warmup_steps, progress.step, self.run_fraction(progress), s.min_lr_factor)
         late = s.lr_drop_at is not None and progress.stage == NUM_STAGES and self._fraction >= s.lr_drop_at
-        return s.lr * s.lr_drop_factor if late else s.lr
+        return s.lr * factor * (s.lr_drop_factor if late and s.schedule == "step" else 1.0)
 
-    def after_step(self, progress: Progress) -> None:
-        self._fraction = self.stage_fraction()
+    def apply_learning_rate(self, progress: Progress) -> None:
         lr = self.learning_rate(progress)
         for group in self.parts.optimizer.param_groups:
             group["lr"] = lr * group.get("lr_scale", 1.0)  # encoder stages keep their ratio (encoder.param_groups)
+
+    def after_step(self, progress: Progress) -> None:
+        self._fraction = self.stage_fraction()
+        self.apply_learning_rate(progress)
         if self.settings.val_every > 0 and progress.step % self.settings.val_every == 0:
             self.validate()
         if time.monotonic() - self.last_save >= 60.0 * self.settings.checkpoint_minutes:
@@ -316,6 +317,8 @@ class Curriculum:
         """Train to the end of the last stage, save ``last.pt``; returns the summary (progress, metrics,
         wall_time_s, world_size)."""
         r, start = self.parts, time.perf_counter()
+        self._fraction = self.stage_fraction()
+        self.apply_learning_rate(r.progress)  # the warm-up's first step, a resumed run's current rate
         while True:
             if self.stage_fraction() >= 1.0:
                 if self.finish_stage():

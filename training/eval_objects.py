@@ -39,6 +39,7 @@ from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.keypoint_ids import Template
 from starmap_ros.core.metrics import pck_learned, pck_oracle
 from starmap_ros.core.perspective import virtual_camera_rotation
+from starmap_ros.core.symmetry import Symmetry, symmetry_aware_error
 from starmap_ros.core.viewpoint import METHODS
 from starmap_ros.runtime.model_spec import ModelSpec
 from starmap_ros.runtime.pipeline import (
@@ -245,11 +246,13 @@ def object_figures(prepared: PreparedRecord, output: np.ndarray | None, decoded:
     record = prepared.record
     keys = [f"{variant}/{method}" for variant in VARIANT_CHANNELS for method in METHODS]
     gt_optical = view_to_optical(record.camera_rotation())  # the real camera, as rotation_optical (module doc)
-    errors = {}
+    symmetry = Symmetry.from_text(record.extra.get("view_symmetry", "none"))  # this view's effective symmetry
+    errors, sym_errors = {}, {}
     for key in keys:
         result = None if decoded is None else decoded[key]
         has = result is not None and result.rotation_optical is not None
         errors[key] = float(rotation_error(result.rotation_optical, gt_optical)) if has else None
+        sym_errors[key] = float(symmetry_aware_error(result.rotation_optical, gt_optical, symmetry)) if has else None
     found = None if decoded is None else decoded["predicted/depth"]
     channels = {"gt": [], "pred": []} if output is None else channel_samples(output, prepared.target, prepared.mask)
     status = found.status if found is not None else REJECTED_PREFIX + ", ".join(prepared.crops.rejected.values())
@@ -258,6 +261,8 @@ def object_figures(prepared: PreparedRecord, output: np.ndarray | None, decoded:
         "image": record.image_path,
         "status": status,
         "errors": errors,
+        "sym_errors": sym_errors,
+        "symmetry": symmetry.to_text(),
         "pck": keypoint_counts(found, record, template, alpha),
         "channels": channels,
         "viewpoint_valid": bool(record.extra.get("viewpoint_annotated", True)),

@@ -75,6 +75,25 @@ def rotation_table_lines(split: dict[str, Any], variant: str = "predicted") -> l
     return markdown_table(header, rows)
 
 
+def symmetry_table_lines(split: dict[str, Any]) -> list[str]:
+    """Plain and symmetry-aware rotation figures side by side (depth solver, predicted channels)."""
+    if "rotation_sym" not in split:  # reports written before symmetry-aware errors
+        return []
+    plain, aware = split["rotation"]["predicted/depth"], split["rotation_sym"]["predicted/depth"]
+    header = ["category", "n", "MedErr", "Acc@pi/6", "Acc@pi/18", "sym. MedErr", "sym. Acc@pi/6", "sym. Acc@pi/18"]
+    rows = []
+    for name in [*split["categories"], "mean", "overall"]:
+        if name not in plain:
+            continue
+        p, s = plain[name], aware[name]
+        rows.append([name, str(p.get("n", "")) if name != "mean" else "", _f(p["med_err_deg"], 1), _f(p["acc_pi6"]),
+                     _f(p["acc_pi18"]), _f(s["med_err_deg"], 1), _f(s["acc_pi6"]), _f(s["acc_pi18"])])
+    return ["### Table 2b: plain and symmetry-aware errors (depth solver)", "",
+            "Symmetry-aware: the error to the nearest equivalent of the ground truth under the view's symmetry "
+            "(for continuous symmetry the angle between up axes); plain: the paper's protocol.", "",
+            *markdown_table(header, rows), ""]
+
+
 def ablation_table_lines(split: dict[str, Any]) -> list[str]:
     header = ["channels from ground truth"]
     for method in METHODS:
@@ -144,6 +163,7 @@ def markdown(report: dict[str, Any]) -> str:
             "",
             *rotation_table_lines(split),
             "",
+            *symmetry_table_lines(split),
             "### Table 4: ablation with ground-truth channels (all objects)",
             "",
             *ablation_table_lines(split),

@@ -1,6 +1,7 @@
 """The numbers of the evaluation's tables from its per-object figures (``training.eval_objects``).
 
-Rotation errors are radians in, degrees out (``starmap_ros.core.metrics.rotation_metrics``); objects without
+Rotation errors (plain, and symmetry-aware: ``core.symmetry``, each view's effective symmetry) are radians in,
+degrees out (``starmap_ros.core.metrics.rotation_metrics``); objects without
 an annotated viewpoint are left out of the rotation figures. "overall" pools the objects of a split, "mean"
 averages the per-category figures (``core.metrics.category_mean``, the paper's mean column). PCK sums the
 (correct, total) counts per category (``core.metrics.pck_table``). Splits whose records carry a calibrated
@@ -23,10 +24,11 @@ MEAN_KEYS = ("med_err_deg", "acc_pi6", "acc_pi18", "med_err_deg_paper")
 OFF_AXIS_BINS_DEG = (0.0, 10.0, 20.0, 30.0, 180.0)  # edges of the off-axis table's rows, degrees
 
 
-def rotation_summary(objects: list[dict], key: str) -> dict[str, dict[str, float]]:
-    """Rotation metrics of one variant/solver per category, pooled ("overall") and category-averaged ("mean")."""
+def rotation_summary(objects: list[dict], key: str, field: str = "errors") -> dict[str, dict[str, float]]:
+    """Rotation metrics of one variant/solver per category, pooled ("overall") and category-averaged ("mean").
+    field: "errors" (plain geodesic error, the paper's protocol) or "sym_errors" (symmetry-aware)."""
     valid = [o for o in objects if o["viewpoint_valid"]]
-    errors = np.array([np.nan if o["errors"][key] is None else o["errors"][key] for o in valid], dtype=float)
+    errors = np.array([np.nan if o[field][key] is None else o[field][key] for o in valid], dtype=float)
     categories = np.array([o["category"] for o in valid])
     per_category = {c: rotation_metrics(errors[categories == c]) for c in sorted(set(categories.tolist()))}
     return {**per_category, "mean": category_mean(per_category, MEAN_KEYS), "overall": rotation_metrics(errors)}
@@ -72,6 +74,7 @@ def summarize(objects: list[dict]) -> dict[str, Any]:
         "n": len(objects),
         "categories": sorted({o["category"] for o in objects}),
         "rotation": {key: rotation_summary(objects, key) for key in keys},
+        "rotation_sym": {key: rotation_summary(objects, key, "sym_errors") for key in keys},
         "pck": pck_summary(objects),
         "channels": channel_error_summary(objects),
         "crops": {kind: sum(1 for o in objects if o.get("crop") == kind) for kind in ("perspective", "affine")},

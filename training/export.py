@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import warnings
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -24,9 +25,11 @@ import torch
 from torch import nn
 
 from starmap_ros.core.keypoint_ids import load_templates, templates_to_json
+from starmap_ros.core.symmetry import Symmetry
 from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME, ModelSpec
 from training.checkpoint import load_checkpoint, model_from_checkpoint
 from training.model import LastStack, config_from_dict, spec_for
+from training.synthetic.categories import CATEGORY_SYMMETRY
 
 DEFAULT_OPSET = 17
 
@@ -57,6 +60,15 @@ def spec_for_checkpoint(checkpoint: dict[str, Any], templates: dict[str, Any] | 
     config, ``templates`` (a templates JSON object, None: no categories). Export writes it into the ONNX file;
     evaluating a checkpoint with torch uses the same spec."""
     return spec_for(config_from_dict(checkpoint["model_config"]), export_config(checkpoint), templates)
+
+
+def with_symmetries(spec: ModelSpec, symmetries: dict[str, str] | None = None) -> ModelSpec:
+    """``spec`` with the per-category symmetry table (default ``CATEGORY_SYMMETRY``) as ``starmap.symmetries``:
+    the runtime then publishes one representative orientation for those categories (``runtime.pipeline``)."""
+    table = dict(CATEGORY_SYMMETRY if symmetries is None else symmetries)
+    for text in table.values():
+        Symmetry.from_text(text)  # raises ValueError naming the bad text
+    return replace(spec, symmetries_json=json.dumps(table, sort_keys=True, separators=(",", ":")))
 
 
 def export_onnx(model: nn.Module, path: str, spec: ModelSpec, opset: int = DEFAULT_OPSET) -> None:
@@ -130,11 +142,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--no-templates", action="store_true", help="export without category templates")
     p.add_argument("--opset", type=int, default=DEFAULT_OPSET, help="ONNX opset (>= 17)")
     p.add_argument("--skip-parity", action="store_true", help="skip the torch vs ONNX Runtime check")
+    p.add_argument("--symmetries", action="store_true",
+                   help="write the per-category symmetry table (starmap.symmetries): the runtime then publishes one "
+                        "representative orientation for symmetric categories (default: off, raw estimates)")
     args = p.parse_args(argv)
     checkpoint = load_checkpoint(args.checkpoint)
     model = model_from_checkpoint(checkpoint)
     templates = None if args.no_templates else templates_for(checkpoint, args.templates)
-    export_onnx(model, args.out, spec_for_checkpoint(checkpoint, templates), args.opset)
+    spec = spec_for_checkpoint(checkpoint, templates)
+    export_onnx(model, args.out, with_symmetries(spec) if args.symmetries else spec, args.opset)
     report = {"out": args.out, "bytes": os.path.getsize(args.out)}
     if not args.skip_parity:
         report["max_abs_diff"] = parity(model, args.out)

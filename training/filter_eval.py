@@ -72,8 +72,11 @@ def figures(errors, jitter) -> dict:
 
 def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filter_config: FilterConfig,
                        min_confidence: float = 0.0) -> dict:
-    """{sequence name: {setting: figures}} and the pooled figures of every setting under "all"."""
-    report, pooled = {}, {s: ([], []) for s in SETTINGS}  # errors, jitter of every sequence
+    """{sequence name: {setting: figures}}, and the pooled figures of every setting under "all_<kind>" and
+    "all"."""
+    groups = ["all", *sorted({f"all_{c.kind}" for c in configs})]
+    pooled = {(g, s): ([], []) for g in groups for s in SETTINGS}  # errors, jitter pooled over sequences
+    report = {}
     for config in configs:
         frames = render_sequence(config)
         results = []
@@ -86,10 +89,12 @@ def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filt
             refiner = FrameRefiner.for_model(model_path, RefineConfig(setting, min_confidence, filter_config))
             errors, jitter = per_object_values(frames, sequence_outputs(frames, results, refiner))
             report[name][setting] = figures(errors, jitter)
-            pooled[setting][0].extend(errors)  # pairs never cross a sequence boundary
-            pooled[setting][1].extend(jitter)
+            for group in ("all", f"all_{config.kind}"):
+                pooled[group, setting][0].extend(errors)  # pairs never cross a sequence boundary
+                pooled[group, setting][1].extend(jitter)
         report[name]["confidence"] = refiner.note
-    report["all"] = {s: figures(*pooled[s]) for s in SETTINGS}
+    for group in groups[::-1]:
+        report[group] = {s: figures(*pooled[group, s]) for s in SETTINGS}
     return report
 
 

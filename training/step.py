@@ -56,10 +56,13 @@ CPU_BF16_MODES = ("auto", "off")
 class Precision:
     """Mixed precision: on CUDA bfloat16 where supported, else float16 with a gradient scaler; on a CPU bfloat16
     autocast only with ``cpu_bf16="auto"`` and a CPU that reports AMX or AVX512-BF16
-    (``training.cpu_features``), float32 otherwise. ``path`` names the one that runs (for the run's log)."""
+    (``training.cpu_features``), float32 otherwise. ``path`` names the one that runs (for the run's log).
+    ``channels_last``: ``train_step`` passes the images in channels_last memory format (the model is converted
+    by the caller: ``model.to(memory_format=torch.channels_last)``)."""
 
     def __init__(self, device: torch.device, enabled: bool = True, cpu_bf16: str = "off",
-                 read_flags: Callable[[], frozenset[str]] = read_cpu_flags):
+                 read_flags: Callable[[], frozenset[str]] = read_cpu_flags, channels_last: bool = False):
+        self.channels_last = bool(channels_last)  # the step hands the model channels_last batches
         if cpu_bf16 not in CPU_BF16_MODES:
             raise ValueError(f"cpu_bf16 must be one of {CPU_BF16_MODES}, got {cpu_bf16!r}")
         self.device = device
@@ -110,8 +113,11 @@ def train_step(
     progress: Progress,
 ) -> dict[str, float]:
     """One optimiser step on one batch; returns the loss terms as floats (raises on a non-finite one)."""
+    image = batch["image"]
+    if precision.channels_last:
+        image = image.contiguous(memory_format=torch.channels_last)
     with precision.autocast():
-        outputs = model(batch["image"])
+        outputs = model(image)
     terms = starmap_loss(outputs, batch["target"], batch["mask"], stage, loss_config, batch.get("fold_order"))
     values = dict(zip(TERM_NAMES, torch.stack([terms[n].detach() for n in TERM_NAMES]).tolist()))
     check_finite(values, progress)

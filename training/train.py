@@ -32,14 +32,17 @@ import torch
 from torch.utils.data import DataLoader, DistributedSampler, RandomSampler, Subset
 
 from training.augment import AugmentConfig
+from training.cache_memmap import ensure_memmap
 from training.checkpoint import load_checkpoint
 from training.dataset import StarMapDataset
+from training.dense_targets import DenseConfig
 from training.distributed import Distributed, setup_distributed, teardown_distributed, wrap_model
 from training.encoder import Lite0Config, param_groups
 from training.engine import NUM_STAGES, Curriculum, LoopSettings, StageBudget, TrainingRun
 from training.losses import LossConfig
 from training.model import ModelConfig, build_model, config_from_dict
 from training.presets import PRESETS, get_preset
+from training.recipe import add_recipe_flags, check_recipe, make_optimizer
 from training.records import read_records
 from training.run_log import TRAIN_LOG_COLUMNS, VAL_LOG_COLUMNS, CsvLog
 from training.step import Precision, Progress
@@ -140,10 +143,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-samples", type=int, default=256, help="validation crops per validation")
     p.add_argument("--checkpoint-minutes", type=float, default=10.0, help="minutes between last.pt saves")
     p.add_argument("--no-progress", action="store_true", help="hide the tqdm progress bars")
+    add_recipe_flags(p)
     return p
 
 
 def make_budget(args: argparse.Namespace, steps_per_epoch: int) -> StageBudget:
+    """Each stage's length; with ``--curriculum none`` the whole budget is stage 3's."""
+    budget = _stage_budget(args, steps_per_epoch)
+    if getattr(args, "curriculum", "stages") != "none":
+        return budget
+    if budget.timed:
+        return StageBudget(seconds=(0.0, 0.0, float(sum(budget.seconds))))
+    return StageBudget(steps=(0, 0, int(sum(budget.steps))))
+
+
+def _stage_budget(args: argparse.Namespace, steps_per_epoch: int) -> StageBudget:
     if args.stage_steps is not None:
         return StageBudget(steps=args.stage_steps)
     if args.stage_epochs is not None:
@@ -175,9 +189,14 @@ def build_loaders(args, config: ModelConfig, ddp: Distributed) -> tuple[DataLoad
     target_config = TargetConfig(input_size=config.input_size, output_size=config.output_size,
                                  sigma=target_sigma(args.sigma, config.output_size))
     augment = None if args.no_augment else AugmentConfig()
-    train_set = StarMapDataset(load_split(args.data, "train"), args.data, target_config, augment, seed=args.seed)
+    options = dict(fold_symmetry=args.fold_symmetry,
+                   dense=DenseConfig(args.keypoint_weight) if args.dense_targets else None)
+    cache = (lambda split: ensure_memmap(args.data, split)) if args.image_cache == "memmap" else (lambda split: None)
+    train_set = StarMapDataset(load_split(args.data, "train"), args.data, target_config, augment, seed=args.seed,
+                               image_cache=cache("train"), **options)
     val_records = load_split(args.data, "val")
-    val_set = StarMapDataset(val_records, args.data, target_config, None, seed=args.seed)
+    val_set = StarMapDataset(val_records, args.data, target_config, None, seed=args.seed, image_cache=cache("val"),
+                             **options)
     # A fixed random subset: cache files may be ordered by category, so the first N would not be representative.
     order = np.random.default_rng(args.seed).permutation(len(val_records))[: args.val_samples]
     val_set = Subset(val_set, sorted(order.tolist()))
@@ -221,10 +240,11 @@ def starting_point(args, model, optimizer, config: ModelConfig) -> tuple[Progres
         if checkpoint.get("optimizer"):
             optimizer.load_state_dict(checkpoint["optimizer"])
         return Progress.from_dict(checkpoint["progress"]), dict(checkpoint.get("metrics", {}))
+    first = NUM_STAGES if args.curriculum == "none" else args.start_stage
     if args.init_from:
         load_weights(model, args.init_from, "--init-from", config, args.preset)
-        return Progress(stage=args.start_stage), {}
-    return Progress(), {}
+        return Progress(stage=first), {}
+    return Progress(stage=first), {}
 
 
 def train_config(args: argparse.Namespace, ddp: Distributed) -> dict[str, Any]:
@@ -247,6 +267,7 @@ def prepare_run_dir(args: argparse.Namespace, run: TrainingRun, config: ModelCon
         "train": run.train_config,
         "steps_per_epoch": len(run.train_loader),
         "budget": {"steps": run.budget.steps, "seconds": run.budget.seconds},
+        "precision": run.precision.path,
     }
     with open(os.path.join(args.out, "config.json"), "w", encoding="utf-8") as f:
         json.dump(facts, f, indent=2, default=str)
@@ -259,8 +280,10 @@ def build_run(args: argparse.Namespace, ddp: Distributed, device: torch.device) 
         torch.backends.cudnn.benchmark = True  # fixed input size: let cuDNN pick the fastest kernels
     torch.manual_seed(args.seed)
     bare = build_model(config).to(device)
+    if args.channels_last:
+        bare = bare.to(memory_format=torch.channels_last)
     model = wrap_model(bare, ddp, device)
-    optimizer = torch.optim.RMSprop(param_groups(bare, args.lr, args.encoder_lr_scale), lr=args.lr)
+    optimizer = make_optimizer(args, param_groups(bare, args.lr, args.encoder_lr_scale))
     train_loader, val_loader, sampler = build_loaders(args, config, ddp)
     progress, metrics = starting_point(args, bare, optimizer, config)
     run = TrainingRun(
@@ -271,7 +294,7 @@ def build_run(args: argparse.Namespace, ddp: Distributed, device: torch.device) 
         sampler=sampler,
         budget=make_budget(args, len(train_loader)),
         loss_config=LossConfig(args.starmap_weight, args.canview_weight, args.depth_weight),
-        precision=Precision(device, enabled=not args.no_amp),
+        precision=Precision(device, enabled=not args.no_amp, cpu_bf16=args.cpu_bf16, channels_last=args.channels_last),
         ddp=ddp,
         train_config=train_config(args, ddp),
         out=args.out if ddp.is_main else None,
@@ -280,19 +303,22 @@ def build_run(args: argparse.Namespace, ddp: Distributed, device: torch.device) 
     )
     if ddp.is_main:
         prepare_run_dir(args, run, config)
+        print(f"precision: {run.precision.path}", file=sys.stderr)
     return run
 
 
 def loop_settings(args: argparse.Namespace) -> LoopSettings:
     return LoopSettings(lr=args.lr, lr_drop_at=args.lr_drop_at, lr_drop_factor=args.lr_drop_factor,
                         log_every=args.log_every, val_every=args.val_every,
-                        checkpoint_minutes=args.checkpoint_minutes, show_progress=not args.no_progress)
+                        checkpoint_minutes=args.checkpoint_minutes, show_progress=not args.no_progress,
+                        schedule=args.schedule, warmup_steps=args.warmup_steps, min_lr_factor=args.min_lr_factor)
 
 
 def check_arguments(args: argparse.Namespace) -> None:
     """Flag combinations argparse cannot check; SystemExit naming the flags."""
     if args.batch_size < 1 or args.workers < 0 or args.log_every < 1:
         raise SystemExit("--batch-size and --log-every must be >= 1 and --workers >= 0")
+    check_recipe(args)
     if args.resume and args.init_from:
         raise SystemExit("--resume continues a run, --init-from starts a new one from its weights: pass one")
     if args.start_stage > 1 and not args.init_from:

@@ -37,7 +37,9 @@ class FilterConfig:
     min_iou: box overlap (intersection over union) needed to match a detection without id to a track, in (0, 1].
     """
 
-    gain: float = 0.3
+    # 0.5: on rendered sequences (training.filter_eval, tuning seeds 0-2) 0.3 lagged a moving camera enough to
+    # raise MedErr; 0.5 cut the jitter about 8x with MedErr no higher than unfiltered
+    gain: float = 0.5
     time_constant_s: float | None = None
     gate_angle: float = math.radians(30.0)
     jump_frames: int = 3

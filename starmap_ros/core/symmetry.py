@@ -135,3 +135,22 @@ def canonical_representative(rotation: np.ndarray, symmetry: Symmetry) -> np.nda
     # front (canonical -y) toward the camera: the largest view-z component of R @ (0, -1, 0)
     facing = [-(c @ np.array([0.0, 1.0, 0.0]))[2] for c in candidates]
     return candidates[int(np.argmax(np.round(facing, 12)))]
+
+
+def paired_errors(rotations_pred, rotations_gt, symmetries) -> tuple[np.ndarray, np.ndarray]:
+    """Plain and symmetry-aware errors (radians) of N objects side by side, for the evaluation tables.
+
+    rotations_pred: N (3, 3) rotations or None (no solution: NaN in both, a failure for ``rotation_metrics``);
+    rotations_gt: N (3, 3); symmetries: N ``Symmetry`` or text forms (each view's effective symmetry).
+    Returns (plain (N,), aware (N,)); aware <= plain wherever both are finite.
+    """
+    plain, aware = [], []
+    for pred, gt, symmetry in zip(rotations_pred, rotations_gt, symmetries, strict=True):
+        sym = symmetry if isinstance(symmetry, Symmetry) else Symmetry.from_text(symmetry)
+        if pred is None:
+            plain.append(np.nan)
+            aware.append(np.nan)
+            continue
+        plain.append(rotation_error(pred, gt))
+        aware.append(symmetry_aware_error(pred, gt, sym))
+    return np.asarray(plain, dtype=np.float64), np.asarray(aware, dtype=np.float64)

@@ -68,12 +68,18 @@ def _ids_or_blank(values, n: int, name: str) -> list[str]:
 class ObjectTracker:
     """Keeps tracks and their filtered orientations; ``update`` once per frame, objects in detection order."""
 
-    def __init__(self, config: FilterConfig | None = None, equivalents: Equivalents | None = None):
+    def __init__(self, config: FilterConfig | None = None, equivalents: Equivalents | None = None,
+                 first_track_id: int = 0):
         self.config = config or FilterConfig()
         self.equivalents = equivalents  # symmetry hook, passed to every track's filter
         self.tracks: dict[int, Track] = {}
-        self._next_id = 0
+        self._next_id = int(first_track_id)  # a replacement tracker continues the ids (no id is reused)
         self._last_stamp_ns: int | None = None
+
+    @property
+    def next_track_id(self) -> int:
+        """The id the next new track gets."""
+        return self._next_id
 
     def reset(self) -> None:
         self.tracks.clear()

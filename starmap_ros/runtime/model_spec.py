@@ -38,6 +38,7 @@ class ModelSpec:
     channels: tuple[str, ...] = CHANNELS
     config_json: str = "{}"
     templates_json: str = '{"categories": {}}'
+    symmetries_json: str = "{}"  # category -> core.symmetry text form ("discrete:2", ...); written when not empty
 
     def __post_init__(self) -> None:
         if self.input_size <= 0 or self.output_size <= 0 or self.input_size % self.output_size:
@@ -87,6 +88,7 @@ class ModelSpec:
             p + "output_name": OUTPUT_NAME,
             p + "config": self.config_json,
             p + "templates": self.templates_json,
+            **({p + "symmetries": self.symmetries_json} if self.symmetries_json != "{}" else {}),
         }
 
     @classmethod
@@ -106,12 +108,17 @@ class ModelSpec:
                 channels=tuple(json.loads(metadata[p + "channels"])),
                 config_json=metadata.get(p + "config", "{}"),
                 templates_json=metadata.get(p + "templates", '{"categories": {}}'),
+                symmetries_json=metadata.get(p + "symmetries", "{}"),
             )
         except (TypeError, json.JSONDecodeError) as exc:
             raise ValueError(f"model metadata is malformed ({exc})") from exc
 
     def config(self) -> dict:
         return json.loads(self.config_json)
+
+    def symmetries(self) -> dict[str, str]:
+        """Category -> symmetry text form (``starmap_ros.core.symmetry``); empty for models exported without."""
+        return dict(json.loads(self.symmetries_json))
 
     def templates(self) -> dict:
         """The templates JSON object (see ``keypoint_ids.templates_from_json``)."""

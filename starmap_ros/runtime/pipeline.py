@@ -38,6 +38,7 @@ from starmap_ros.core.geometry import quaternion_from_matrix, view_to_optical
 from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
 from starmap_ros.core.perspective import perspective_crop_for_box, real_optical_rotation
+from starmap_ros.core.symmetry import NO_SYMMETRY, Symmetry, canonical_representative
 from starmap_ros.core.viewpoint import METHODS, ViewpointSolution, solve_viewpoints
 from starmap_ros.runtime.model_spec import ModelSpec
 from starmap_ros.runtime.results import (
@@ -130,6 +131,23 @@ def _as_intrinsics(intrinsics) -> PinholeIntrinsics | None:
     return PinholeIntrinsics.from_matrix(intrinsics)
 
 
+def model_symmetries(spec: ModelSpec) -> dict[str, Symmetry]:
+    """Category -> Symmetry from the model's ``starmap.symmetries`` metadata (empty when it has none)."""
+    try:
+        return {c: Symmetry.from_text(t) for c, t in json.loads(getattr(spec, "symmetries_json", "{}")).items()}
+    except (ValueError, TypeError, AttributeError) as error:
+        raise ValueError(f"the model's symmetries metadata is malformed: {error}") from error
+
+
+def symmetric_representative(rotation: np.ndarray, symmetry: Symmetry) -> np.ndarray:
+    """The one orientation published for a symmetric category (canonical -> view, (3, 3)): the class's
+    ``canonical_representative`` when nothing breaks the symmetry; kept as estimated when a feature may break
+    it (``broken_by``: a visible label is what made the estimate unique) or without symmetry."""
+    if not symmetry.is_symmetric or symmetry.broken_by:
+        return rotation
+    return canonical_representative(rotation, symmetry)
+
+
 def _finite_scores(keypoints: Keypoints) -> Keypoints:
     """Drop keypoints with non-finite scores (a broken model; counted as non_finite_crops)."""
     finite = np.isfinite(keypoints.scores)
@@ -150,6 +168,7 @@ class StarMapPipeline:
         self.class_names = dict(class_names or {})
         self.templates: dict[str, Template] = dict(templates) if templates is not None else \
             self._model_templates()
+        self.symmetries: dict[str, Symmetry] = model_symmetries(self.spec)
 
     def _model_templates(self) -> dict[str, Template]:
         try:
@@ -266,10 +285,13 @@ class StarMapPipeline:
             return ObjectResult(status=STATUS_TOO_FEW, **common)
         if solution is None:
             return ObjectResult(status=STATUS_DEGENERATE, **common)
-        optical = view_to_optical(solution.rotation)
+        symmetry = self.symmetries.get(category, NO_SYMMETRY)
+        rotation = symmetric_representative(solution.rotation, symmetry)
+        optical = view_to_optical(rotation)
         virtual = transform.virtual_rotation
         if virtual is not None:  # the answer is in the virtual camera: back to the real one
             optical = real_optical_rotation(optical, virtual)
-        return ObjectResult(status=STATUS_OK, rotation_view=solution.rotation, rotation_optical=optical,
+        return ObjectResult(status=STATUS_OK, rotation_view=rotation, rotation_optical=optical,
                             quaternion=quaternion_from_matrix(optical), scale=float(solution.scale),
-                            residual=float(solution.residual), virtual_rotation=virtual, **common)
+                            residual=float(solution.residual), virtual_rotation=virtual,
+                            symmetry=symmetry.to_text(), **common)

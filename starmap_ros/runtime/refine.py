@@ -116,6 +116,13 @@ class FrameRefiner:
         """Forget every track (a new stream, a bag played again)."""
         self.tracker.reset()
 
+    def set_config(self, config: RefineConfig) -> None:
+        """Apply new settings from the next frame on (run-time parameters): the tracks are kept when the filter
+        settings are unchanged, else they start again with the new ones (new track ids, none reused)."""
+        if config.filter != self.config.filter:
+            self.tracker = ObjectTracker(config.filter, first_track_id=self.tracker.next_track_id)
+        self.config = config
+
     def assess(self, obj: ObjectResult) -> tuple[float | None, np.ndarray | None]:
         """(confidence, rotation covariance (3, 3) rad^2) of one object; (None, None) without a model or estimate."""
         if self.model is None or not obj.has_estimate:

@@ -62,6 +62,7 @@ class ObjectResult:
     rotation_covariance: np.ndarray | None = None
     track_id: int | None = None
     raw_rotation_optical: np.ndarray | None = None
+    symmetry: str = "none"  # the category's symmetry (core.symmetry text); the rotation is its representative
 
     @property
     def has_estimate(self) -> bool:

@@ -88,3 +88,17 @@ def test_continuous_representative_faces_the_camera():
     for azimuth in (0.4, 2.0, -1.0):
         rep = canonical_representative(rotation_from_viewpoint(azimuth, 0.3, 0.1), Symmetry.continuous())
         np.testing.assert_allclose(rep, rotation_from_viewpoint(0.0, 0.3, 0.1), atol=1e-9)
+
+
+def test_paired_errors_side_by_side():
+    from starmap_ros.core.symmetry import paired_errors
+
+    gt = rotation_from_viewpoint(0.3, 0.4, 0.1)
+    half_turn = gt @ rot_z(np.pi)
+    slightly_off = rotation_from_viewpoint(0.35, 0.4, 0.1)
+    plain, aware = paired_errors([half_turn, half_turn, None, slightly_off], [gt] * 4,
+                                 ["discrete:2", "none", Symmetry.continuous(), "continuous"])
+    assert np.isclose(plain[0], np.pi) and aware[0] < 1e-9  # the symmetric equivalent costs nothing
+    assert np.isclose(aware[1], np.pi)  # no symmetry: the plain error
+    assert np.isnan(plain[2]) and np.isnan(aware[2])
+    assert aware[3] < 1e-9 < plain[3]  # a pure azimuth error under a continuous symmetry: up axes agree

@@ -163,3 +163,30 @@ def test_the_facade_refines_every_call(tmp_path):
     np.testing.assert_allclose(second.rotation_optical, second.raw_rotation_optical, atol=1e-9)  # same input
     plain = StarMap.from_runner(session, EXACT)(image, [exact_box((30, 20))]).objects[0]
     assert plain.confidence is None and plain.has_estimate and plain.raw_rotation_optical is None
+
+
+@pytest.mark.parametrize("name", ["starmap_default", "starmap_default_int8"])
+def test_the_shipped_models_have_a_confidence_model_beside_them(name):
+    from starmap_ros.runtime.package_files import find_package_file
+
+    onnx = find_package_file(f"models/{name}.onnx")
+    model, note = load_confidence_model(onnx)
+    assert model is not None and f"{name}.confidence.json" in note
+    assert model.info["metrics"]["evaluated_on"] == "test"  # fitted by make confidence, measured held out
+    probabilities = np.linspace(0.0, 1.0, 5)
+    traces = [np.trace(model.rotation_covariance(p)) for p in probabilities]
+    assert all(np.linalg.eigvalsh(model.rotation_covariance(p)).min() >= -1e-12 for p in probabilities)
+    assert traces[0] > traces[-1]  # a surer estimate has the smaller expected error
+
+
+def test_set_config_keeps_tracks_unless_the_filter_changes():
+    refiner = FrameRefiner(residual_model())
+    frame = frame_of([solved_object(0, BOX_A, BASE, 0.1)])
+    first = refiner.refine(frame, None, 0).objects[0]
+    refiner.set_config(RefineConfig(min_confidence=0.5))
+    hidden = refiner.refine(frame, None, 10).objects[0]
+    assert hidden.track_id == first.track_id and not hidden.has_estimate  # same track, new threshold
+    refiner.set_config(RefineConfig(filter=FilterConfig(gain=0.9)))
+    again = refiner.refine(frame, None, 20).objects[0]
+    assert again.track_id == first.track_id + 1  # the old track is gone with the old settings; no id reused
+    assert len(refiner.tracker.tracks) == 1

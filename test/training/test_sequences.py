@@ -63,3 +63,19 @@ def test_jitter_is_the_output_change_minus_the_true_change():
     assert frozen["med_err_deg"] == pytest.approx(4.0, abs=1e-6)
     missing = figures(*per_object_values(frames, [{0: truth[0]}, {}, {0: truth[2]}, {0: truth[3]}, {0: truth[4]}]))
     assert missing["pairs"] == 2 and missing["acc_pi6"] == pytest.approx(0.8)  # no output counts as error pi
+
+
+def test_filter_eval_writes_both_settings_for_every_sequence(tmp_path):
+    import json
+
+    from training.filter_eval import main
+
+    assert main(["--out", str(tmp_path), "--kinds", "orbit", "turn", "--seeds", "3", "--frames", "4",
+                 "--threads", "1"]) == 0
+    report = json.loads((tmp_path / "filter.json").read_text())
+    for name in ("orbit_seed3", "turn_seed3", "all_orbit", "all_turn", "all"):
+        for setting in ("none", "so3"):
+            figures_of = report[name][setting]
+            assert figures_of["n"] > 0 and 0.0 <= figures_of["acc_pi6"] <= 1.0 and figures_of["pairs"] > 0
+    assert report["all"]["none"]["n"] == report["all_orbit"]["none"]["n"] + report["all_turn"]["none"]["n"]
+    assert "| all | so3 |" in (tmp_path / "filter.md").read_text()

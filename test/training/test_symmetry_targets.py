@@ -143,3 +143,13 @@ def test_record_view_symmetry_fallbacks():
     assert record_view_symmetry(declared).kind == "none"  # visibility unknown: the label may be seen
     assert record_view_symmetry(dataclasses.replace(base, extra={"symmetry": "discrete:4"})) == Symmetry.discrete(4)
     assert record_view_symmetry(dataclasses.replace(base, extra={})).kind == "none"
+
+
+def test_export_writes_the_category_symmetry_table():
+    from starmap_ros.runtime.model_spec import ModelSpec
+    from training.export import with_symmetries
+
+    spec = with_symmetries(ModelSpec.for_model(64, 16))
+    assert ModelSpec.from_metadata(spec.to_metadata()).symmetries()["diningtable"] == "discrete:2"
+    with pytest.raises(ValueError, match="symmetry"):
+        with_symmetries(ModelSpec.for_model(64, 16), {"cup": "discrete:3"})

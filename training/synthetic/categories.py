@@ -47,6 +47,13 @@ NOVEL_CATEGORIES: tuple[str, ...] = ("bed", "bookshelf", "boat")
 SEEN_CATEGORIES: tuple[str, ...] = tuple(c for c in CATEGORIES if c not in NOVEL_CATEGORIES)
 
 
+# The symmetry the runtime assumes per category (ONNX metadata ``starmap.symmetries``, ``training.export``): the
+# one that holds for most instances. Bottles are bodies of revolution whose label or handle breaks it when seen;
+# tables are rectangular (2-fold) or round on 4 legs (4-fold, which includes the 2-fold turns), except round
+# tripods (about 6 % of tables, not folded). Benches without a back rest (40 %) are 2-fold but not declared here.
+CATEGORY_SYMMETRY: dict[str, str] = {"bottle": "continuous|broken_by=label+handle", "diningtable": "discrete:2"}
+
+
 def get_category(name: str) -> Category:
     """The category called ``name``; an unknown name raises ValueError listing the known ones."""
     try:

@@ -1,0 +1,59 @@
+"""Recipe levers of training.train (issue 13): the learning-rate schedule, --curriculum none, AdamW, and one
+short run through every new flag together on a tiny generated dense cache."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from training import train
+from training.recipe import lr_factor
+from training.synthetic.generate import GenerateConfig, generate_dataset
+
+
+def test_lr_factor_warmup_and_cosine():
+    assert lr_factor("step", 0, 0, 0.5) == 1.0
+    assert lr_factor("step", 4, 0, 0.0) == pytest.approx(0.25) and lr_factor("step", 4, 3, 0.0) == 1.0
+    assert lr_factor("cosine", 0, 10, 0.0) == pytest.approx(1.0)
+    assert lr_factor("cosine", 0, 10, 0.5) == pytest.approx(0.01 + 0.99 * 0.5)
+    assert lr_factor("cosine", 0, 10, 1.0, min_factor=0.1) == pytest.approx(0.1)
+    values = [lr_factor("cosine", 2, s, s / 10) for s in range(11)]
+    assert values[0] < values[1] and all(a >= b for a, b in zip(values[1:], values[2:]))  # up, then down
+
+
+def test_curriculum_none_puts_the_budget_in_stage_three():
+    args = train.build_parser().parse_args(["--data", "d", "--out", "o", "--stage-steps", "2,3,5",
+                                            "--curriculum", "none"])
+    assert train.make_budget(args, 10).steps == (0, 0, 10)
+    args = train.build_parser().parse_args(["--data", "d", "--out", "o", "--time-budget-minutes", "2",
+                                            "--curriculum", "none"])
+    assert train.make_budget(args, 10).seconds == pytest.approx((0.0, 0.0, 120.0))
+    default = train.build_parser().parse_args(["--data", "d", "--out", "o", "--stage-steps", "2,3,5"])
+    assert train.make_budget(default, 10).steps == (2, 3, 5) and default.optimizer == "rmsprop"
+
+
+@pytest.fixture(scope="module")
+def dense_cache(tmp_path_factory):
+    out = tmp_path_factory.mktemp("recipe_cache")
+    generate_dataset(out, GenerateConfig(train=8, val=4, test=0, novel=0, size=64, dense=True, template_instances=1),
+                     workers=0, progress=False)
+    return out
+
+
+def test_every_lever_together_runs_and_is_recorded(dense_cache, tmp_path):
+    out = tmp_path / "run"
+    summary = train.main(["--data", str(dense_cache), "--out", str(out), "--preset", "tiny", "--stage-steps",
+                          "0,0,3", "--batch-size", "4", "--workers", "0", "--no-progress", "--val-every", "0",
+                          "--val-samples", "4", "--curriculum", "none", "--optimizer", "adamw",
+                          "--warmup-steps", "2", "--schedule", "cosine", "--channels-last", "--cpu-bf16", "auto",
+                          "--fold-symmetry", "--dense-targets", "--image-cache", "memmap", "--canview-weight", "3"])
+    assert summary["progress"]["step"] == 3 and summary["progress"]["stage"] == 3
+    assert np.isfinite(summary["metrics"]["val_total"]) and "sym_acc_pi6" in summary["metrics"]
+    config = json.loads((out / "config.json").read_text())
+    assert config["precision"].startswith("cpu ") and config["loss"]["canview_weight"] == 3.0
+    assert (dense_cache / "memmap" / "train.u8").exists()
+    checkpoint = torch.load(out / "last.pt", weights_only=False)
+    assert checkpoint["optimizer"]["param_groups"][0]["weight_decay"] == 0.01  # AdamW's
