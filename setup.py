@@ -29,7 +29,8 @@ setup(
     python_requires=">=3.10",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*", "training", "training.*"]),
     package_data={PACKAGE: ["models/*.onnx", "models/*.json", "models/*.md", "interfaces/COLCON_IGNORE",
-                           "interfaces/*.sh", "interfaces/*/*.txt", "interfaces/*/*.xml", "interfaces/*/msg/*.msg"]},
+                           "interfaces/*.sh", "interfaces/*.cmake", "interfaces/*/*.txt", "interfaces/*/*.xml",
+                           "interfaces/*/msg/*.msg"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -27,5 +27,6 @@ cd "$BUILD"
 env -i HOME="$HOME" PATH="$VENV/bin:/usr/bin:/bin" AMENT_PREFIX_PATH="$VENV" \
   "$VENV/bin/colcon" --log-base "$BUILD/log" build --base-paths "$BUILD/src" --build-base "$BUILD/build" \
   --merge-install --install-base "$VENV" --event-handlers console_cohesion- status- summary+ \
-  --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$VENV/bin/python"
+  --cmake-args -DBUILD_TESTING=OFF -DPython3_EXECUTABLE="$VENV/bin/python" \
+  -DSTARMAP_INTERFACES_DIR="$HERE"
 "$VENV/bin/python" -c "from vision_msgs.msg import Detection2DArray; from tf2_msgs.msg import TFMessage; print('interfaces importable')"

@@ -10,21 +10,11 @@ file(GLOB _msg_files RELATIVE "${CMAKE_CURRENT_SOURCE_DIR}" "${CMAKE_CURRENT_SOU
 list(SORT _msg_files)
 rosidl_generate_interfaces(${PROJECT_NAME} ${_msg_files} DEPENDENCIES std_msgs geometry_msgs)
 
-# The registry's ROS 2 wheels export the wheel builder's Python and numpy include directories (/opt/python/...)
-# on their *__rosidl_generator_py targets; those paths do not exist here and CMake's generate step rejects them.
-# Replace them with this interpreter's. On a normal ROS install no entry starts with /opt/python/: a no-op.
-find_package(Python3 REQUIRED COMPONENTS Interpreter Development NumPy)
-get_property(_imported DIRECTORY PROPERTY IMPORTED_TARGETS)
-foreach(_target IN LISTS _imported)
-  if(_target MATCHES "__rosidl_generator_py$")
-    get_target_property(_dirs ${_target} INTERFACE_INCLUDE_DIRECTORIES)
-    if(_dirs)
-      list(FILTER _dirs EXCLUDE REGEX "^/opt/python/")
-      list(APPEND _dirs ${Python3_INCLUDE_DIRS} ${Python3_NumPy_INCLUDE_DIRS})
-      set_target_properties(${_target} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${_dirs}")
-    endif()
-  endif()
-endforeach()
+# The registry's ROS 2 wheels export include directories that do not exist here; build_interfaces.sh passes
+# STARMAP_INTERFACES_DIR so this fix applies (a no-op on a normal ROS install, and absent when built elsewhere).
+if(DEFINED STARMAP_INTERFACES_DIR)
+  include("${STARMAP_INTERFACES_DIR}/fix_wheel_includes.cmake")
+endif()
 
 ament_export_dependencies(rosidl_default_runtime)
 ament_package()
