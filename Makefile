@@ -70,8 +70,10 @@ validation accuracy well above the first's, then levelled off at its low learnin
 0.42 M-parameter preset was not enough; train longer, on a GPU, or a larger preset." \
 		--limitation "Trained and evaluated on procedural synthetic objects only; accuracy on real images is unmeasured." \
 		--limitation "Rotationally symmetric categories (bottle, tables, boxes) are ambiguous in azimuth by construction." \
-		--limitation "The rotation is the crop's view-frame rotation (weak perspective): objects far off the optical axis \
-of a wide-angle camera carry an extra error of up to the off-axis angle."
+		--limitation "Without camera_info (or assumed_hfov_deg) the crop is affine and the rotation the crop's view-frame \
+rotation: objects far off the optical axis of a wide-angle camera carry an extra error of up to the off-axis angle. \
+With camera_info the perspective crop removes it (docs/perspective.md), but the model never saw wide-angle cameras \
+in training and loses about 5 points of Acc@pi/6 on them, centred or not."
 
 
 ## make eval-wide: the shipped model on off-centre wide-angle synthetic scenes vs centred ones (docs/perspective.md).
@@ -110,6 +112,10 @@ confidence: venv
 		$(PY) -m training.calibrate --features $(CONF_DATA)/$$m.npz --out starmap_ros/models/$$m.confidence.json \
 			--plot reports/confidence/$$m.png > reports/confidence/$$m.json || exit 1; \
 	done
+	cp reports/confidence/starmap_default.png docs/confidence_reliability.png
+	$(PY) -m training.model_card --update-confidence starmap_ros/models/MODEL_CARD.md \
+		--confidence-report reports/confidence/starmap_default.json \
+		--confidence-report reports/confidence/starmap_default_int8.json
 
 ## make filter-eval: the temporal filter (temporal_filter none vs so3) on rendered orbit and turn sequences;
 ## MedErr, Acc@pi/6 and frame-to-frame jitter in reports/filter/filter.md and filter.json. Seeds 10-15: the gain

@@ -6,8 +6,11 @@
 Sources: the run directory (``config.json``: preset, loss, optimiser and the exact training command;
 ``summary.json``: steps and wall time; ``train_log.csv``), the data cache's ``manifest.json`` (generator
 configuration and split sizes), and the ``report.md`` / ``report.json`` that ``python -m training.evaluate``
-wrote for the FP32 and INT8 models (tables and latency). Nothing in the card is typed in by hand. A run
-started with ``--init-from`` (fine-tuning) is listed after the runs it descends from, with the total wall time.
+wrote for the FP32 and INT8 models (tables and latency), and with ``--confidence-report`` the held-out figures
+of the orientation confidence (the JSON ``python -m training.calibrate`` prints, which ``make confidence`` saves
+as ``reports/confidence/<model>.json``; the confidence model JSON's ``info.metrics`` is read too). Nothing in
+the card is typed in by hand. A run started with ``--init-from`` (fine-tuning) is listed after the runs it
+descends from, with the total wall time.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import os
 from typing import Any
 
 AIM = {"acc_pi6": 0.85, "med_err_deg": 10.0}
+CONFIDENCE_AIM = {"auroc": 0.85, "ece": 0.05}  # issue 17's aim on held-out renders
 
 
 def _load_json(path: str) -> dict[str, Any]:
@@ -140,6 +144,50 @@ def _data_lines(data: str) -> list[str]:
     ]
 
 
+def _number(value, digits: int = 3) -> str:
+    return "-" if value is None else f"{float(value):.{digits}f}"
+
+
+def confidence_metrics(path: str) -> dict[str, Any]:
+    """The calibration metrics of ``path``: training.calibrate's report (``evaluated_on``, ``all``,
+    ``group:<split>``), or a confidence model JSON holding them in ``info.metrics``."""
+    data = _load_json(path)
+    metrics = data.get("info", {}).get("metrics", data) if isinstance(data.get("info"), dict) else data
+    if not isinstance(metrics.get("all"), dict):
+        raise SystemExit(f"model_card: {path} holds no calibration metrics (an `all` entry): pass the JSON that "
+                         "python -m training.calibrate prints (make confidence: reports/confidence/<model>.json)")
+    return metrics
+
+
+def _confidence_aim_met(m: dict[str, Any]) -> str:
+    auroc, ece = m.get("auroc"), m.get("ece")
+    if auroc is None or ece is None:
+        return "-"
+    return "met" if auroc >= CONFIDENCE_AIM["auroc"] and ece <= CONFIDENCE_AIM["ece"] else "not met"
+
+
+def confidence_card_lines(path: str) -> list[str]:
+    """One Markdown table of the confidence figures per split of a calibration report: objects, share with
+    error < 30 deg, ECE (10 equal-count bins), AUROC, Acc@pi/6 keeping the 50 % / 80 % most confident, and
+    whether the split meets CONFIDENCE_AIM."""
+    from starmap_ros.core.tables import markdown_table
+
+    metrics = confidence_metrics(path)
+    rows = []
+    for name, m in metrics.items():
+        if not isinstance(m, dict):
+            continue
+        acc = m.get("acc_at_coverage", {})
+        rows.append([name.replace("group:", ""), str(m.get("n", "-")), _number(m.get("positive_rate")),
+                     _number(m.get("ece")), _number(m.get("auroc")), _number(acc.get("0.5")),
+                     _number(acc.get("0.8")), _number(acc.get("1.0")), _confidence_aim_met(m)])
+    header = ["objects", "n", "error < 30 deg", "ECE", "AUROC", "Acc@pi/6 at 50 %", "at 80 %", "at 100 %",
+              f"aim (AUROC >= {CONFIDENCE_AIM['auroc']}, ECE <= {CONFIDENCE_AIM['ece']})"]
+    return [f"`{path}` (held-out objects, role `{metrics.get('evaluated_on', '?')}`, one row per data split). "
+            "The confidence is P(orientation error < 30 deg); ECE over 10 equal-count bins; Acc@pi/6 at x % keeps "
+            "the x % most confident objects.", "", *markdown_table(header, rows)]
+
+
 def build_card(args: argparse.Namespace) -> str:
     config = _load_json(os.path.join(args.run, "config.json"))
     data = config["train"]["data"]
@@ -165,16 +213,59 @@ def build_card(args: argparse.Namespace) -> str:
         parts += ["### INT8 (static QDQ, ONNX Runtime)", "", f"`python -m training.evaluate --model {int8_model} "
                   f"--data {data} --split test novel --out {args.int8_report}`", "", _report_body(args.int8_report),
                   ""]
+    if args.confidence_report:
+        parts += confidence_section(args.confidence_report)
     parts += ["## Limitations", "", *[f"- {line}" for line in args.limitation], ""]
     return "\n".join(parts)
 
 
+CONFIDENCE_HEADING = "## Orientation confidence"
+
+
+def confidence_section(paths: list[str]) -> list[str]:
+    """The card's confidence section: one table per calibration report (FP32, INT8), and the reliability diagram."""
+    lines = [CONFIDENCE_HEADING, "", "Fitted on held-out renders and measured by `make confidence` "
+             "(`python -m training.confidence_data` + `python -m training.calibrate`); the reliability diagram and "
+             "coverage curve of the FP32 model's test and novel objects: "
+             "[docs/confidence_reliability.png](../../docs/confidence_reliability.png).", ""]
+    for path in paths:
+        lines += [*confidence_card_lines(path), ""]
+    return lines
+
+
+def update_confidence(card_path: str, paths: list[str]) -> None:
+    """Replace (or add, before the limitations) the confidence section of an existing card, leaving the rest
+    as ``make model`` wrote it (the confidence is fitted later and more often than the model is trained)."""
+    text = open(card_path, encoding="utf-8").read()
+    section = "\n".join(confidence_section(paths))
+    if CONFIDENCE_HEADING in text:
+        start = text.index(CONFIDENCE_HEADING)
+        end = text.find("\n## ", start + len(CONFIDENCE_HEADING))
+        text = text[:start] + section + ("\n" + text[end + 1:] if end >= 0 else "\n")
+    elif "\n## Limitations" in text:
+        at = text.index("\n## Limitations") + 1
+        text = text[:at] + section + "\n" + text[at:]
+    else:
+        text = text.rstrip("\n") + "\n\n" + section + "\n"
+    with open(card_path, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:
+        import sys
+
+        argv = sys.argv[1:]
+    if argv and argv[0] == "--update-confidence":
+        return update_main(argv[1:])
     p = argparse.ArgumentParser(prog="python -m training.model_card", description=__doc__.split("\n\n")[0])
     p.add_argument("--run", required=True, help="training run directory (config.json, summary.json)")
     p.add_argument("--model", required=True, help="the shipped FP32 ONNX file")
     p.add_argument("--fp32-report", required=True, help="training.evaluate output directory of the FP32 model")
     p.add_argument("--int8-report", default=None, help="training.evaluate output directory of the INT8 model")
+    p.add_argument("--confidence-report", action="append", default=[],
+                   help="calibration metrics JSON of a model's confidence (make confidence writes "
+                        "reports/confidence/<model>.json); repeatable (FP32, INT8)")
     p.add_argument("--limitation", action="append", default=[], help="a limitation line (repeatable)")
     p.add_argument("--out", required=True, help="Markdown file to write")
     args = p.parse_args(argv)
@@ -182,6 +273,18 @@ def main(argv: list[str] | None = None) -> int:
     with open(args.out, "w", encoding="utf-8") as f:
         f.write(card)
     print(args.out)
+    return 0
+
+
+def update_main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="python -m training.model_card --update-confidence",
+                                description="replace the confidence section of an existing model card")
+    p.add_argument("card", help="the model card to update, e.g. starmap_ros/models/MODEL_CARD.md")
+    p.add_argument("--confidence-report", action="append", required=True,
+                   help="calibration metrics JSON (make confidence: reports/confidence/<model>.json); repeatable")
+    args = p.parse_args(argv)
+    update_confidence(args.card, args.confidence_report)
+    print(args.card)
     return 0
 
 
