@@ -32,3 +32,11 @@
     publish_debug_image: false  # build ~/debug_image even without subscribers
     publish_tf: false           # read-only: one TF frame per object on /tf (needs tf2_msgs)
     tf_prefix: "starmap_"       # TF frame names <tf_prefix><category>_<id or index>
+    # --- confidence and temporal filtering (run time, except confidence_path) ---
+    confidence_path: ""         # read-only: confidence model JSON; "" = <model stem>.confidence.json beside the model
+    min_confidence: 0.0         # 0..1: estimates with P(error < 30 deg) below it become "no estimate"; 0 = none hidden
+    temporal_filter: "none"     # none (raw orientations) | so3 (per-track SO(3) filter, tracks by id or box overlap)
+    track_timeout: 1.0          # s (image stamps) without a detection before a track is dropped
+    filter_gain: 0.5            # so3: step toward a confidence-1 measurement per frame, (0, 1]; 1 = no smoothing
+    filter_gate_deg: 30.0       # so3: deg, measurements further from the filtered orientation are held back
+    filter_jump_frames: 3       # so3: consistent held-back frames after which the jump is accepted (a real turn)

@@ -1,7 +1,9 @@
 """``starmap-bag run``: the node's pipeline over a bag, offline, deterministic and at full speed.
 
-Reads the image and detection topics (``frames``), runs ``StarMapPipeline`` with the node's parameters, and
-writes the folder OUT atomically (built in ``OUT.partial``, renamed when complete):
+Reads the image and detection topics (``frames``), runs ``StarMapPipeline`` with the node's parameters, then
+the node's ``FrameRefiner`` (``ros.parameters.frame_refiner``, the same code path and parameters: confidence
+model, ``temporal_filter``, ``min_confidence``, tracks by image stamp), and writes the folder OUT atomically
+(built in ``OUT.partial``, renamed when complete):
 - ``OUT/bag/``: a rosbag2 bag (mcap or sqlite3) with the node's outputs on the node's topics and types,
   ``/starmap_node/detections`` (vision_msgs/Detection3DArray, built with the bag typestore's rosbags types),
   ``/starmap_node/keypoints`` (PointCloud2), ``/starmap_node/pose`` (PoseStamped per estimate) and
@@ -10,7 +12,9 @@ writes the folder OUT atomically (built in ``OUT.partial``, renamed when complet
   time;
 - ``OUT/results.jsonl``: one JSON object per detection of every processed frame (``object_record``);
 - ``OUT/summary.json``: where every input frame went (processed, or skipped with a counted reason; see
-  ``frames``), object statuses, rejected boxes, timing, the topics and parameters used.
+  ``frames``), object statuses, rejected boxes, timing, the topics and parameters used, and under ``refine``
+  the confidence model file used (or null), the temporal filter and the count of estimates hidden below
+  ``min_confidence``.
 Pairing: offline by default (each image with the detections message of its stamp anywhere in the bag, then the
 nearest within sync_slop); ``live_sync`` replays the node's synchroniser in log order (``frames``). Crops:
 perspective with the bag's CameraInfo (or ``assumed_hfov_deg``), else affine, as the node decides
@@ -32,6 +36,8 @@ from starmap_ros.bag.frames import FrameAccounting, choose_inputs, iter_frames
 from starmap_ros.bag.params import load_settings, settings_dict
 from starmap_ros.bag.reader import BagError, BagReader
 from starmap_ros.bag.writer import BagWriter, atomic_directory
+from starmap_ros.core.geometry import quaternion_from_matrix
+from starmap_ros.ros.parameters import frame_refiner
 from starmap_ros.runtime.package_files import resolve_model_path
 from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.runtime.session import ModelLoadError, StarMapSession
@@ -82,9 +88,17 @@ def _list(array) -> list:
     return np.asarray(array).tolist()
 
 
+def _optional(array) -> list | None:
+    return None if array is None else _list(array)
+
+
 def object_record(frame, obj) -> dict:
     """One results.jsonl line: the frame, the detection, its status and estimate, and its keypoints
-    (image px, scores, template ids, depth in crop-side units, canview in canonical units)."""
+    (image px, scores, template ids, depth in crop-side units, canview in canonical units). From the refiner:
+    ``confidence`` (P(rotation error < 30 deg); null without a confidence model), ``rotation_covariance``
+    (3 x 3 rad^2, optical axes, or null), ``track_id``, and ``raw_quaternion`` (x, y, z, w, optical frame: the
+    pipeline's own estimate where the temporal filter replaced it or min_confidence hid it; else null)."""
+    raw = obj.raw_rotation_optical
     return {
         "frame": frame.index, "stamp_ns": frame.stamp_ns, "detection_index": obj.detection_index,
         "class_id": obj.class_id, "category": obj.category, "detection_score": obj.detection_score,
@@ -92,6 +106,8 @@ def object_record(frame, obj) -> dict:
         "quaternion": None if obj.quaternion is None else _list(obj.quaternion),
         "rotation_optical": None if obj.rotation_optical is None else _list(obj.rotation_optical),
         "scale": obj.scale, "residual": obj.residual,
+        "confidence": obj.confidence, "rotation_covariance": _optional(obj.rotation_covariance),
+        "track_id": obj.track_id, "raw_quaternion": None if raw is None else _list(quaternion_from_matrix(raw)),
         "crop": None if obj.transform is None else {"center": list(obj.transform.center),
                                                     "side": obj.transform.side},
         "keypoints": {"xy": _list(obj.keypoints_xy), "scores": _list(obj.keypoint_scores),
@@ -145,12 +161,14 @@ class _Stats:
         self.boxes_dropped = Counter()
         self.crops = 0
         self.estimates = 0
+        self.low_confidence = 0
         self.crop_ms = self.model_ms = self.decode_ms = 0.0
 
     def add(self, result) -> None:
         for obj in result.objects:
             self.status[obj.status] += 1
             self.estimates += obj.has_estimate
+        self.low_confidence += result.low_confidence
         for reason, count in result.dropped.items():
             self.boxes_dropped[reason] += count
         self.crops += sum(1 for o in result.objects if o.transform is not None)
@@ -172,13 +190,15 @@ class _Stats:
         }
 
 
-def _process_frames(reader, inputs, settings, pipeline, options, writer, results, accounting, stats) -> None:
+def _process_frames(reader, inputs, settings, pipeline, refiner, options, writer, results, accounting,
+                    stats) -> None:
     config = settings.decode_config()
     for frame in iter_frames(reader, inputs, settings, accounting, options.allow_truncated, options.progress,
                              options.live_sync):
         empty = frame.boxes is not None and len(frame.boxes) == 0
         try:
             result = pipeline.process(frame.image, frame.boxes, config, intrinsics=frame.intrinsics)
+            result = refiner.refine(result, frame.boxes, frame.stamp_ns)
         except Exception as error:  # a frame the pipeline cannot handle is counted, never fatal
             accounting.skip(f"decode_error:{type(error).__name__}", f"image {frame.index}: {error}")
             continue
@@ -211,6 +231,7 @@ def run_bag(bag, out, params=None, options: RunOptions | None = None) -> dict:
                                options.camera_info_topic)
         session = open_session(settings, options)
         pipeline = StarMapPipeline(session, settings.decode_config(), settings.class_name_map)
+        refiner = open_refiner(settings, session)
         accounting, stats = FrameAccounting(), _Stats()
         start = time.perf_counter()
         with atomic_directory(out, overwrite=options.overwrite) as partial:
@@ -218,13 +239,31 @@ def run_bag(bag, out, params=None, options: RunOptions | None = None) -> dict:
                     (partial / "results.jsonl").open("w", encoding="utf-8") as results:
                 for topic, msgtype in output_topics(options.node_name).items():
                     writer.add_topic(topic, msgtype)
-                _process_frames(reader, inputs, settings, pipeline, options, writer, results, accounting,
-                                stats)
+                _process_frames(reader, inputs, settings, pipeline, refiner, options, writer, results,
+                                accounting, stats)
             wall_s = time.perf_counter() - start
             summary = _summary(bag, reader, inputs, settings, session, options, accounting, stats, wall_s,
                                writer.counts)
+            summary["refine"] = refine_summary(refiner, stats)
             (partial / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
+
+
+def open_refiner(settings, session):
+    """The node's FrameRefiner for the loaded model (``ros.parameters.frame_refiner``); BagError naming
+    ``confidence_path`` when its file cannot be used."""
+    try:
+        return frame_refiner(settings, getattr(session, "path", None))
+    except ValueError as error:
+        raise BagError(str(error)) from error
+
+
+def refine_summary(refiner, stats) -> dict:
+    """summary.json's ``refine``: the confidence model file (null: none), its note, the temporal filter,
+    min_confidence and the estimates it hid."""
+    return {"confidence_model": None if refiner.source is None else str(refiner.source), "note": refiner.note,
+            "temporal_filter": refiner.config.temporal_filter, "min_confidence": refiner.config.min_confidence,
+            "low_confidence": stats.low_confidence}
 
 
 def _summary(bag, reader, inputs, settings, session, options, accounting, stats, wall_s, counts) -> dict:
@@ -261,6 +300,10 @@ def format_summary(summary: dict, out) -> str:
         per_crop = f", {model_ms:.2f} ms model time per crop" if model_ms else ""
         lines.append(f"{timing['wall_s']:.2f} s: {timing['frames_per_s']:.1f} frames/s, "
                      f"{timing['crops']} crops{per_crop}")
+    refine = summary.get("refine")
+    if refine:
+        lines.append(f"{refine['note']}; temporal_filter {refine['temporal_filter']}, "
+                     f"{refine['low_confidence']} estimate(s) below min_confidence {refine['min_confidence']}")
     for note in summary["notes"]:
         lines.append(f"note: {note}")
     if frames["read_error"]:

@@ -5,9 +5,11 @@ header (the image's), its ``id`` (``Boxes.ids``, the input Detection2D's id; "" 
 image) and one hypothesis:
 
 - ``results[0].hypothesis.class_id``: the input detection's class id (not the template category).
-- ``results[0].hypothesis.score``: the orientation confidence of the object when the caller gives one
-  (``confidence``), else the mean peak score (starmap value, 0-1) of the keypoints the viewpoint was solved
-  from; 0.0 for an object without an estimate.
+- ``results[0].hypothesis.score``: the orientation confidence of the object (the caller's ``confidence``, else
+  ``ObjectResult.confidence`` as ``runtime.refine.FrameRefiner`` set it: the calibrated probability that the
+  orientation error is below 30 degrees), else, without a confidence model, the mean peak score (starmap
+  value, 0-1) of the keypoints the viewpoint was solved from; 0.0 for an object without an estimate (also
+  one hidden by ``min_confidence``).
 - ``results[0].pose`` and ``bbox.center``: the pose in the image's optical frame (x right, y down, z
   forward). Position as ``result_messages.object_position`` (box-centre ray, metres with metric depth, else
   at unit depth; (0, 0, 0) for a box whose corners are not finite); orientation = ``ObjectResult.quaternion``
@@ -16,8 +18,9 @@ image) and one hypothesis:
   because a Detection3D consumer reads a pose and must get a valid rotation.
 - covariance (6 x 6, row-major; order x, y, z, rotation about x, y, z; m² and rad²), REP 145 style where -1
   means unknown: the position block has -1 on its diagonal (the pipeline estimates no position
-  uncertainty); the rotation block is the caller's ``covariance`` for the object when given and finite, else
-  -1 on its diagonal (always for an object without an estimate). Off-diagonal entries of an unknown block
+  uncertainty); the rotation block is the caller's ``covariance`` for the object (else
+  ``ObjectResult.rotation_covariance``, the refiner's) when given and finite, else -1 on its diagonal (always
+  for an object without an estimate). Off-diagonal entries of an unknown block
   are 0.
 - ``bbox.size``: the category's size from ``object_sizes`` (metres; a cube: x = y = z = the size) when known,
   else zeros (unknown extent). The size is in metres even where the position is at unit depth (no
@@ -83,9 +86,15 @@ def pose_covariance(rotation_covariance=None) -> np.ndarray:
     return cov.reshape(-1)
 
 
-def _per_object(values, n: int, what: str) -> list:
+def _per_object(values, objects: list[ObjectResult], field: str, what: str) -> list:
+    """One value per detection index: the caller's ``values``, else each object's own ``field``."""
+    n = len(objects)
     if values is None:
-        return [None] * n
+        own = [None] * n
+        for obj in objects:
+            if 0 <= obj.detection_index < n:
+                own[obj.detection_index] = getattr(obj, field)
+        return own
     values = list(values)
     if len(values) != n:
         raise ValueError(f"{what} needs one entry per input detection ({n}), got {len(values)}")
@@ -134,9 +143,10 @@ def detection3d_array_message(frame: FrameResult, boxes: Boxes | None, header, c
 
     boxes: the Boxes given to the pipeline for this frame (for the ids; None = no ids, e.g. whole-image
     mode); camera: the image's PinholeCamera; sizes: category -> size in metres (``object_sizes``);
-    confidence: one orientation confidence per input detection (None or NaN entries: the mean peak score);
-    covariance: one (3, 3) rotation covariance per input detection (rad², about the optical x, y, z axes;
-    None or non-finite entries: unknown); types: None for rclpy, a rosbags typestore's ``types``.
+    confidence: one orientation confidence per input detection (None: each object's ``confidence``; None or
+    NaN entries: the mean peak score); covariance: one (3, 3) rotation covariance per input detection (rad²,
+    about the optical x, y, z axes; None: each object's ``rotation_covariance``; None or non-finite entries:
+    unknown); types: None for rclpy, a rosbags typestore's ``types``.
     """
     n = len(frame.objects)
     if boxes is not None and len(boxes) != n:
@@ -146,8 +156,8 @@ def detection3d_array_message(frame: FrameResult, boxes: Boxes | None, header, c
         raise ValueError("a rosbags header needs types= (the typestore's types) to build rosbags messages")
     classes = message_classes(types)
     ids = boxes.ids if boxes is not None else ("",) * n
-    confidences = _per_object(confidence, n, "confidence")
-    covariances = _per_object(covariance, n, "covariance")
+    confidences = _per_object(confidence, frame.objects, "confidence", "confidence")
+    covariances = _per_object(covariance, frame.objects, "rotation_covariance", "covariance")
     detections = [_detection(classes, header, obj, ids[obj.detection_index], camera, sizes,
                              confidences[obj.detection_index], covariances[obj.detection_index])
                   for obj in frame.objects]

@@ -43,6 +43,7 @@ class _Period:
     latency_ms: list = field(default_factory=list)
     inference_ms: list = field(default_factory=list)
     errors: int = 0
+    low_confidence: int = 0
 
 
 def _mean(values) -> float:
@@ -76,13 +77,15 @@ class NodeStats:
             self._period.drops[reason] += count
             self._totals.drops[reason] += count
 
-    def frame(self, objects: int, estimates: int, inference_ms: float, latency_ms: float) -> None:
-        """Record one published frame."""
+    def frame(self, objects: int, estimates: int, inference_ms: float, latency_ms: float,
+              low_confidence: int = 0) -> None:
+        """Record one published frame (low_confidence: its estimates hidden below min_confidence)."""
         with self._lock:
             for period in (self._period, self._totals):
                 period.frames += 1
                 period.objects += objects
                 period.estimates += estimates
+                period.low_confidence += low_confidence
             self._period.latency_ms.append(latency_ms)
             self._period.inference_ms.append(inference_ms)
 
@@ -102,7 +105,8 @@ class NodeStats:
     def snapshot(self, reset: bool = True) -> dict:
         """Figures of the period since the last reset, plus totals. Keys: period_s, rates_hz (per input and
         "frames"), received (this period) and received_total (by input), drops (this period, by reason),
-        drops_total, frames_total, objects_per_frame, estimates_per_frame, latency_ms_mean/max,
+        drops_total, frames_total, objects_per_frame, estimates_per_frame, low_confidence (estimates hidden
+        below min_confidence this period) and low_confidence_total, latency_ms_mean/max,
         inference_ms_mean/max, errors, errors_total, last_error, last_error_age_s (None when there was none),
         last_warning."""
         with self._lock:
@@ -117,6 +121,7 @@ class NodeStats:
                 "frames": period.frames, "frames_total": self._totals.frames,
                 "objects_per_frame": period.objects / period.frames if period.frames else 0.0,
                 "estimates_per_frame": period.estimates / period.frames if period.frames else 0.0,
+                "low_confidence": period.low_confidence, "low_confidence_total": self._totals.low_confidence,
                 "latency_ms_mean": _mean(period.latency_ms),
                 "latency_ms_max": max(period.latency_ms, default=0.0),
                 "inference_ms_mean": _mean(period.inference_ms),
@@ -148,17 +153,20 @@ def _fmt(value) -> str:
 
 
 def key_values(snap: dict) -> list[tuple[str, str]]:
-    """The snapshot as flat (key, value) strings, in a stable order. ``pending_images`` and
-    ``pending_detections`` appear when the snapshot has them (the node adds its queue lengths)."""
+    """The snapshot as flat (key, value) strings, in a stable order. ``pending_images``,
+    ``pending_detections`` (the node's queue lengths), ``confidence_model`` (the confidence JSON in use, or
+    "none") and ``temporal_filter`` appear when the snapshot has them (the node adds them)."""
     pairs = [(f"rate_{kind}_hz", snap["rates_hz"][kind]) for kind in (*INPUT_COUNTERS, "frames")]
     received = snap.get("received_total", {})
     pairs += [(f"received_{kind}_total", received.get(kind, 0)) for kind in INPUT_COUNTERS]
     pairs += [(key, snap[key]) for key in ("pending_images", "pending_detections") if key in snap]
     pairs += [("frames_total", snap["frames_total"]), ("objects_per_frame", snap["objects_per_frame"]),
               ("estimates_per_frame", snap["estimates_per_frame"]),
+              ("low_confidence_total", snap.get("low_confidence_total", 0)),
               ("latency_ms_mean", snap["latency_ms_mean"]),
               ("latency_ms_max", snap["latency_ms_max"]), ("inference_ms_mean", snap["inference_ms_mean"]),
               ("inference_ms_max", snap["inference_ms_max"])]
+    pairs += [(key, snap[key]) for key in ("confidence_model", "temporal_filter") if key in snap]
     pairs += [(f"dropped_{reason}", count) for reason, count in sorted(snap["drops_total"].items())]
     pairs += [("errors_total", snap["errors_total"]), ("last_error", snap["last_error"] or "none"),
               ("last_warning", snap.get("last_warning") or "none"),

@@ -3,7 +3,9 @@
 The input callbacks only ``submit`` a pair (image message, detections message or None) into a
 ``LatestFrameSlot``; a frame waiting there when a newer one comes is replaced and counted "frame_replaced"
 (inference slower than the input). The worker thread takes the newest frame, converts the messages, runs the
-pipeline (ONNX Runtime releases the GIL, so the executor stays live meanwhile) and publishes. ``in_flight``
+pipeline (ONNX Runtime releases the GIL, so the executor stays live meanwhile), refines the result (the
+node's one ``runtime.refine.FrameRefiner``: confidence, covariance, tracks, temporal filter, min_confidence,
+with the image's header stamp) and publishes the refined frame on every output. ``in_flight``
 counts the images in the slot or in the worker, for the node's pending_images figure.
 
 Per-frame drops: "bad_image" / "bad_detections" (the message cannot be read: a raw or compressed image that
@@ -30,12 +32,16 @@ class FrameProcessor:
     pipeline: StarMapPipeline; boxes_from: detections message -> Boxes; publishers: ResultPublishers;
     reporter: Reporter; settings and now_ns: callables giving the current NodeSettings and the node clock's
     time in ns; cameras: the ``camera.CameraSource`` (latest CameraInfo, assumed field of view) that decides
-    each frame's crop (perspective or affine) and position camera.
+    each frame's crop (perspective or affine) and position camera; refiner: the stream's FrameRefiner (its
+    settings follow the parameters: ``set_config`` here in the worker, so a change applies from the next
+    frame and never in the middle of one).
     """
 
-    def __init__(self, pipeline, boxes_from, publishers, reporter, settings, cameras, now_ns):
+    def __init__(self, pipeline, boxes_from, publishers, reporter, settings, cameras, now_ns, refiner):
         self.pipeline, self.boxes_from, self.publishers = pipeline, boxes_from, publishers
         self.reporter, self.settings, self.cameras, self.now_ns = reporter, settings, cameras, now_ns
+        self.refiner = refiner
+        self._refined_with = None  # the NodeSettings the refiner's config was last taken from
         self._affine_noted = False
 
     def __call__(self, image_msg, detections_msg) -> None:
@@ -55,6 +61,8 @@ class FrameProcessor:
                 return
         self.pipeline.class_names = settings.class_name_map
         frame, camera = self._process(image, boxes, settings)
+        header = image_msg.header
+        frame = self._refine(frame, boxes, stamp_to_ns(header.stamp), settings)
         stats = self.reporter.stats
         for reason, count in frame.dropped.items():
             stats.dropped("box_" + reason, count)
@@ -63,10 +71,19 @@ class FrameProcessor:
                                 f"the model's output holds NaN or inf for {frame.non_finite_crops} of "
                                 f"{len(frame.objects)} object(s); those values are ignored, but the model is "
                                 f"broken (re-export it, check quantisation)", count=False)
-        header = image_msg.header
         self.publishers.publish(image, header, frame, settings, camera, boxes)
         latency_ms = (self.now_ns() - stamp_to_ns(header.stamp)) / 1e6
-        stats.frame(len(frame.objects), frame.num_estimates, frame.timing.model_ms, latency_ms)
+        stats.frame(len(frame.objects), frame.num_estimates, frame.timing.model_ms, latency_ms,
+                    frame.low_confidence)
+
+    def _refine(self, frame, boxes, stamp_ns: int, settings):
+        """The refined frame; first the refiner takes the settings' RefineConfig if the parameters changed."""
+        if settings is not self._refined_with:
+            config = settings.refine_config()
+            if config != self.refiner.config:
+                self.refiner.set_config(config)
+            self._refined_with = settings
+        return self.refiner.refine(frame, boxes, stamp_ns)
 
     def _process(self, image, boxes, settings):
         """(FrameResult, PinholeCamera): perspective crops with the frame's intrinsics where there are some,

@@ -10,11 +10,14 @@ Topics (relative names, so namespaces and remapping work):
   ``none`` = each image is one object), ``camera_info`` with use_camera_info (perspective-correct crops:
   ``camera``). Sensor-data QoS (best effort) by default; ``qos_overrides./<topic>.subscription.*`` parameters
   change it (``qos``).
-- out (reliable, the image's header): ``~/detections`` Detection3DArray (the primary output, where vision_msgs
-  is importable), ``~/keypoints`` PointCloud2 (with x, y, z), ``~/pose`` PoseStamped per object with an
-  estimate, ``~/poses`` PoseArray per frame (zero quaternion = no estimate), ``~/markers`` and
-  ``~/debug_image`` (built only when subscribed or asked for), ``/tf`` with publish_tf (``publishers``),
-  ``/diagnostics``.
+- out (reliable, the image's header), every one from the refined frame (``runtime.refine``: the filtered
+  orientation with ``temporal_filter: so3``; an estimate below ``min_confidence`` is "no estimate" everywhere):
+  ``~/detections`` Detection3DArray (the primary output, where vision_msgs is importable; score = the
+  orientation confidence, rotation covariance block filled, when a confidence model is loaded),
+  ``~/keypoints`` PointCloud2 (with x, y, z), ``~/pose`` PoseStamped per object with an estimate, ``~/poses``
+  PoseArray per frame (zero quaternion = no estimate), ``~/markers`` and ``~/debug_image`` (built only when
+  subscribed or asked for), ``/tf`` with publish_tf (``publishers``), ``/diagnostics`` (with the confidence
+  model in use and the count of estimates hidden by min_confidence).
 
 ``StarMapNodeBase`` holds the behaviour in steps (declare, load, start I/O, and back) so that the managed
 ``lifecycle_node.StarMapLifecycleNode`` shares it; ``StarMapNode`` runs them all at construction.
@@ -60,7 +63,7 @@ from starmap_ros.ros.node_startup import (
     read_settings,
     warn_unknown_parameters,
 )
-from starmap_ros.ros.parameters import PARAMETERS, SPECS
+from starmap_ros.ros.parameters import PARAMETERS, SPECS, frame_refiner
 from starmap_ros.ros.publishers import ResultPublishers
 from starmap_ros.ros.qos import message_class, output_publisher, subscribe_input
 from starmap_ros.ros.reporting import Reporter
@@ -91,7 +94,7 @@ class StarMapNodeBase:
         self._gate_seen: dict[str, int] = {}
         self._subscriptions_in: list = []
         self._publishers_out = None
-        self._worker = None
+        self._worker = self._refiner = None
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -99,13 +102,19 @@ class StarMapNodeBase:
         """Load the model and build everything up to the worker thread; diagnostics start here."""
         settings = self._settings
         self._session = self._runner if self._runner is not None else load_model(settings)
+        try:  # one refiner per node (one camera stream): its tracks live as long as the loaded model
+            self._refiner = frame_refiner(settings, getattr(self._session, "path", None))
+        except ValueError as error:
+            raise StartupError(str(error)) from error
+        self.get_logger().info(f"orientation confidence: {self._refiner.note}")
         self._gate = InputGate.by_stamp(settings.sync_slop, settings.sync_queue_size) \
             if self._detections_type is not None else InputGate(None)
         self._cameras = CameraSource(settings.use_camera_info, settings.assumed_hfov_deg)
         self._pipeline = StarMapPipeline(self._session, settings.decode_config(), settings.class_name_map)
         self._processor = FrameProcessor(self._pipeline, self._boxes_from, None, self._reporter,
                                          settings=lambda: self._settings, cameras=self._cameras,
-                                         now_ns=lambda: self.get_clock().now().nanoseconds)
+                                         now_ns=lambda: self.get_clock().now().nanoseconds,
+                                         refiner=self._refiner)
         self._pub_diagnostics = output_publisher(self, message_class("DiagnosticArray"), "/diagnostics",
                                                  warn_incompatible=False)
         self._diagnostics_timer = self.create_timer(settings.diagnostics_period, self._publish_diagnostics)
@@ -144,7 +153,7 @@ class StarMapNodeBase:
         self._worker = None
         self.destroy_timer(self._diagnostics_timer)
         self.destroy_publisher(self._pub_diagnostics)
-        self._session = self._pipeline = self._processor = None
+        self._session = self._pipeline = self._processor = self._refiner = None
 
     def _image_topic(self) -> str:
         """The resolved image topic: ``image``, or ``<image>/compressed`` (image_transport's name) after
@@ -211,6 +220,11 @@ class StarMapNodeBase:
             # one reference swap: the worker picks the new settings up at its next frame
             self._settings = self._settings.with_values(changes)
             self.get_logger().info(f"parameters changed: {changes}")
+            refiner = self._refiner
+            if "min_confidence" in changes and self._settings.min_confidence > 0 and refiner is not None \
+                    and refiner.model is None:
+                self.get_logger().warning("min_confidence has no effect: no confidence model is loaded "
+                                          f"({refiner.note})")
 
     def _publish_diagnostics(self) -> None:
         counts = self._gate.counts()
@@ -221,6 +235,9 @@ class StarMapNodeBase:
         queued_images, queued_detections = self._gate.pending()
         snap["pending_images"] = queued_images + self._in_flight
         snap["pending_detections"] = queued_detections
+        refiner = self._refiner
+        snap["confidence_model"] = str(refiner.source) if refiner is not None and refiner.source else "none"
+        snap["temporal_filter"] = self._settings.temporal_filter
         stamp = self.get_clock().now().to_msg()
         self._pub_diagnostics.publish(diagnostic_array(snap, stamp, f"{self.get_name()}: StarMap pipeline",
                                                        self.get_fully_qualified_name()))

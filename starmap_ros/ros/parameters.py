@@ -2,7 +2,9 @@
 
 ``PARAMETERS`` is the single list the node declares and ``config/starmap.yaml`` mirrors (a test checks they
 agree). Structural parameters (model, input size, threads, topics' types, synchroniser, camera model) are
-read-only; the decode and output parameters may change at run time and apply from the next frame.
+read-only; the decode and output parameters may change at run time and apply from the next frame, as do the
+refiner's (``min_confidence``, ``temporal_filter``, ``track_timeout``, ``filter_*``: ``refine_config``;
+``frame_refiner`` builds the one ``runtime.refine.FrameRefiner`` that the node and ``starmap-bag run`` share).
 
 ROS parameters have no "None" and YAML cannot type an empty list, so: ``keypoint_id_max_distance`` 0 and
 ``max_peaks`` 0 mean "no limit"; ``class_names`` and ``object_sizes`` are comma-separated strings.
@@ -18,14 +20,17 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+from starmap_ros.core.so3_filter import FilterConfig
 from starmap_ros.core.viewpoint import METHODS
 from starmap_ros.runtime.package_files import resolve_model_path
 from starmap_ros.runtime.pipeline import DecodeConfig
+from starmap_ros.runtime.refine import TEMPORAL_FILTERS, FrameRefiner, RefineConfig
 
 DETECTIONS_TYPES = ("vision_msgs", "box_table", "none")
 IMAGE_TRANSPORTS = ("raw", "compressed")
 PRECISIONS = ("fp32", "int8")
 INT8_SUFFIX = "_int8.onnx"
+_FILTER = FilterConfig()  # the filter parameters' defaults are core.so3_filter's
 
 
 @dataclass(frozen=True)
@@ -89,6 +94,24 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("publish_tf", False, "publish one TF frame per object on /tf (tf2_msgs/TFMessage), named "
               "<tf_prefix><category>_<id or index>, child of the image's frame", read_only=True),
     ParamSpec("tf_prefix", "starmap_", "prefix of the per-object TF frame names (publish_tf)"),
+    ParamSpec("confidence_path", "", "orientation-confidence model JSON (python -m training.calibrate); empty = "
+              "<model stem>.confidence.json beside the loaded model, or none (scores fall back to the mean peak "
+              "score, no rotation covariance)", read_only=True),
+    ParamSpec("min_confidence", 0.0, "estimates whose orientation confidence (P(error < 30 deg)) is below this "
+              "become 'no estimate' in every output; 0 = nothing hidden (needs a confidence model)",
+              limits=(0.0, 1.0)),
+    ParamSpec("temporal_filter", "none", "orientation smoothing over frames: none (raw) or so3 (per-track "
+              "confidence-weighted SO(3) filter with jump gating; tracks by detection id, else box overlap)",
+              choices=TEMPORAL_FILTERS),
+    ParamSpec("track_timeout", _FILTER.track_timeout, "seconds (image stamps) without a detection after which a "
+              "track is dropped", limits=(0.01, 3600.0)),
+    ParamSpec("filter_gain", _FILTER.gain, "so3 filter: fraction of the way toward a confidence-1 measurement per "
+              "frame (1 = no smoothing)", limits=(0.01, 1.0)),
+    ParamSpec("filter_gate_deg", round(math.degrees(_FILTER.gate_angle), 6), "so3 filter: degrees; a measurement "
+              "further than this from the filtered orientation is held back as an outlier (a front/back flip)",
+              limits=(1.0, 180.0)),
+    ParamSpec("filter_jump_frames", _FILTER.jump_frames, "so3 filter: consecutive held-back, mutually consistent "
+              "measurements after which the jump is accepted (the object really turned)", limits=(1, 1000)),
 )
 
 PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
@@ -149,6 +172,13 @@ class NodeSettings:
     publish_debug_image: bool
     publish_tf: bool
     tf_prefix: str
+    confidence_path: str
+    min_confidence: float
+    temporal_filter: str
+    track_timeout: float
+    filter_gain: float
+    filter_gate_deg: float
+    filter_jump_frames: int
 
     @classmethod
     def from_values(cls, values: dict) -> NodeSettings:
@@ -160,6 +190,7 @@ class NodeSettings:
             _check_value(spec, values[spec.name])
         settings = cls(**{f.name: values[f.name] for f in fields(cls)})
         settings.decode_config()
+        settings.refine_config()
         parse_object_sizes(settings.object_sizes)
         return settings
 
@@ -176,6 +207,15 @@ class NodeSettings:
             min_keypoints=int(self.min_keypoints), solver=str(self.solver),
             keypoint_id_max_distance=float(self.keypoint_id_max_distance) or None,
             max_peaks=int(self.max_peaks) or None)
+
+    def refine_config(self) -> RefineConfig:
+        """The ``runtime.refine`` settings: temporal filter, min_confidence and the SO(3) filter / tracker
+        (``filter_gate_deg`` in degrees here, radians in ``FilterConfig``)."""
+        return RefineConfig(
+            temporal_filter=str(self.temporal_filter), min_confidence=float(self.min_confidence),
+            filter=FilterConfig(gain=float(self.filter_gain), gate_angle=math.radians(float(self.filter_gate_deg)),
+                                jump_frames=int(self.filter_jump_frames), track_timeout=float(self.track_timeout),
+                                min_iou=_FILTER.min_iou))
 
     def model_file(self) -> Path:
         """The model file to load for ``precision`` (see the module docstring); FileNotFoundError naming the
@@ -200,6 +240,18 @@ class NodeSettings:
     @property
     def object_size_map(self) -> dict[str, float]:
         return parse_object_sizes(self.object_sizes)
+
+
+def frame_refiner(settings: NodeSettings, model_path=None) -> FrameRefiner:
+    """The ``FrameRefiner`` of the node and of ``starmap-bag run`` (one code path): ``settings.refine_config()``
+    and the confidence model of ``confidence_path``, else the JSON beside ``model_path`` (the loaded ONNX file;
+    None for an injected runner), else none. ValueError naming ``confidence_path`` when that file is missing or
+    not a confidence model."""
+    try:
+        return FrameRefiner.for_model(model_path, settings.refine_config(), settings.confidence_path or None)
+    except ValueError as error:
+        raise ValueError(f"parameter confidence_path = '{settings.confidence_path}' (empty = the JSON beside the "
+                         f"model {model_path}): {error}") from error
 
 
 def int8_sibling(model_path) -> Path:

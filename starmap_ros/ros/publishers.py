@@ -1,8 +1,11 @@
 """The node's result topics: one frame's results published as detections, keypoints, poses, markers, TF, debug image.
 
-All carry the image's header (so stamps and frame ids line up with the input), on OUTPUT_QOS:
+All are built from one refined ``FrameResult`` (``runtime.refine``: with ``temporal_filter: so3`` the filtered
+orientation, an estimate hidden by ``min_confidence`` "no estimate" in each), so they always agree, and all
+carry the image's header (so stamps and frame ids line up with the input), on OUTPUT_QOS:
 - ``~/detections`` vision_msgs/Detection3DArray, the primary output, when vision_msgs is importable
-  (``detection3d_messages``); without it the node runs and says so once;
+  (``detection3d_messages``: score = each object's orientation confidence, rotation covariance block from
+  the refiner); without it the node runs and says so once;
 - ``~/keypoints`` (with x, y, z on each keypoint's ray, so RViz shows it), ``~/pose`` and ``~/poses`` for simple
   consumers; ``~/markers`` and ``~/debug_image`` are built only when someone subscribes or a parameter asks
   for them (they cost more than the rest together);

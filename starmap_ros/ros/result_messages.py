@@ -190,18 +190,29 @@ def _box_colour(obj: ObjectResult) -> tuple[int, int, int]:
     return (255, 60, 60) if obj.status.startswith("rejected_box") else (255, 160, 0)
 
 
+def debug_label(obj: ObjectResult) -> str:
+    """The text drawn above an object's box: index, category, status, and its orientation confidence
+    (``c=0.83``, P(error < 30 deg)) and track id when the refiner set them."""
+    label = f"{obj.detection_index}:{obj.category or '?'} {obj.status}"
+    if obj.confidence is not None:
+        label += f" c={obj.confidence:.2f}"
+    if obj.track_id is not None:
+        label += f" t{obj.track_id}"
+    return label
+
+
 def draw_debug_image(image: np.ndarray, frame: FrameResult) -> np.ndarray:
-    """A copy of the RGB (H, W, 3) image with boxes (green: estimate, orange: none, red: rejected),
-    keypoints (yellow; white ring when a template id was assigned) and the object's axes projected along
-    the optical x/y (x red, y green, z blue)."""
+    """A copy of the RGB (H, W, 3) image with boxes (green: estimate, orange: none, including one hidden by
+    min_confidence, red: rejected), ``debug_label`` above each box, keypoints (yellow; white ring when a
+    template id was assigned) and the object's axes projected along the optical x/y (x red, y green, z
+    blue)."""
     canvas = np.ascontiguousarray(image, dtype=np.uint8).copy()
     for obj in frame.objects:
         if not np.all(np.isfinite(obj.box)):
             continue
         x0, y0, x1, y1 = (int(round(c)) for c in obj.box)
         cv2.rectangle(canvas, (x0, y0), (x1, y1), _box_colour(obj), 2)
-        label = f"{obj.detection_index}:{obj.category or '?'} {obj.status}"
-        cv2.putText(canvas, label, (x0, max(y0 - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _box_colour(obj), 1)
+        cv2.putText(canvas, debug_label(obj), (x0, max(y0 - 4, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, _box_colour(obj), 1)
         for (u, v), kid in zip(obj.keypoints_xy, obj.keypoint_ids):
             centre = (int(round(u)), int(round(v)))
             cv2.circle(canvas, centre, 3, (255, 255, 0), -1)

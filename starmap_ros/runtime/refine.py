@@ -98,6 +98,7 @@ class FrameRefiner:
     def __init__(self, confidence_model: ConfidenceModel | None = None, config: RefineConfig | None = None,
                  note: str = ""):
         self.model = confidence_model
+        self.source: Path | None = None  # the confidence JSON that ``for_model`` loaded (None: none, or given)
         self.config = config or RefineConfig()
         self.tracker = ObjectTracker(self.config.filter)
         self.note = note or ("orientation confidence from the given model" if confidence_model is not None
@@ -110,7 +111,10 @@ class FrameRefiner:
     def for_model(cls, model_path=None, config: RefineConfig | None = None, confidence_path=None) -> FrameRefiner:
         """A refiner with the confidence model beside ``model_path`` (or ``confidence_path``), if any."""
         model, note = load_confidence_model(model_path, confidence_path)
-        return cls(model, config, note)
+        refiner = cls(model, config, note)
+        if model is not None:
+            refiner.source = Path(confidence_path) if confidence_path else confidence_model_path(model_path)
+        return refiner
 
     def reset(self) -> None:
         """Forget every track (a new stream, a bag played again)."""
