@@ -24,8 +24,9 @@ import numpy as np
 
 from starmap_ros.core.confidence import ConfidenceModel
 from starmap_ros.runtime.package_files import resolve_model_path
-from starmap_ros.runtime.pipeline import DecodeConfig, FrameResult, ModelRunner, StarMapPipeline
+from starmap_ros.runtime.pipeline import DecodeConfig, ModelRunner, StarMapPipeline
 from starmap_ros.runtime.refine import FrameRefiner, RefineConfig
+from starmap_ros.runtime.results import FrameResult
 
 
 class StarMap:

@@ -42,14 +42,8 @@ from starmap_ros.core.perspective import virtual_camera_rotation
 from starmap_ros.core.symmetry import Symmetry, symmetry_aware_error
 from starmap_ros.core.viewpoint import METHODS
 from starmap_ros.runtime.model_spec import ModelSpec
-from starmap_ros.runtime.pipeline import (
-    REJECTED_PREFIX,
-    DecodeConfig,
-    ModelRunner,
-    ObjectResult,
-    PreparedCrops,
-    StarMapPipeline,
-)
+from starmap_ros.runtime.pipeline import DecodeConfig, ModelRunner, StarMapPipeline
+from starmap_ros.runtime.results import REJECTED_PREFIX, ObjectResult, PreparedCrops
 from training.channel_errors import channel_samples
 from training.dataset import crop_labels, load_rgb
 from training.records import SampleRecord

@@ -18,8 +18,8 @@ import sys
 from pathlib import Path
 
 from starmap_ros.bag.params import ParamsError
-from starmap_ros.bag.reader import BagError
 from starmap_ros.bag.report import ReportError
+from starmap_ros.bag.storage import BagError
 from starmap_ros.bag.writer import STORAGES, BagWriteError
 
 EXPECTED_ERRORS = (BagError, ParamsError, BagWriteError, ReportError, ValueError, FileNotFoundError)
@@ -167,7 +167,8 @@ def _play(args) -> int:
 
 
 def _info(args) -> int:
-    from starmap_ros.bag.reader import IMAGE_TYPES, BagReader, detection_candidates
+    from starmap_ros.bag.reader import BagReader
+    from starmap_ros.bag.topics import IMAGE_TYPES, detection_candidates
 
     with BagReader(args.bag) as reader:
         print(f"bag: {args.bag}")

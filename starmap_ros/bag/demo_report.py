@@ -20,13 +20,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from starmap_ros.bag.reader import BagError, BagReader
+from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.report import metrics_table, tune_markdown
+from starmap_ros.bag.storage import BagError
 from starmap_ros.ros.image_codec import compressed_image_to_array, image_to_array
 from starmap_ros.ros.pointcloud import pointcloud2_to_structured
 from starmap_ros.ros.result_messages import draw_debug_image
 from starmap_ros.runtime.input_gate import stamp_to_ns
-from starmap_ros.runtime.pipeline import FrameResult, FrameTiming, ObjectResult
+from starmap_ros.runtime.results import FrameResult, FrameTiming, ObjectResult
 
 
 def _read_json(path: Path, made_by: str) -> dict:

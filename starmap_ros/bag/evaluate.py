@@ -24,14 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros.bag.reader import (
-    DETECTION_ARRAY_TYPE,
-    POINTCLOUD_TYPE,
-    BagError,
-    BagReader,
-    pointcloud_fields,
-    select_detections_topic,
-)
+from starmap_ros.bag.reader import BagReader
+from starmap_ros.bag.storage import BagError
+from starmap_ros.bag.topics import DETECTION_ARRAY_TYPE, POINTCLOUD_TYPE, pointcloud_fields, select_detections_topic
 from starmap_ros.core import metrics
 from starmap_ros.core.geometry import matrix_from_quaternion, rotation_error
 from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array

@@ -34,13 +34,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from starmap_ros.bag.reader import (
-    DETECTION_ARRAY_TYPE,
-    IMAGE_TYPES,
-    BagError,
-    BagReader,
-    select_detections_topic,
-)
+from starmap_ros.bag.reader import BagReader
+from starmap_ros.bag.storage import BagError
+from starmap_ros.bag.topics import DETECTION_ARRAY_TYPE, IMAGE_TYPES, select_detections_topic
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.ros.camera import FALLBACK_PREFIX, CameraSource

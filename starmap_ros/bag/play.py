@@ -16,7 +16,8 @@ import os
 import time
 from dataclasses import dataclass
 
-from starmap_ros.bag.reader import BagError, BagReader
+from starmap_ros.bag.reader import BagReader
+from starmap_ros.bag.storage import BagError
 
 PLAY_NODE_NAME = "starmap_bag_play"
 PUBLISHER_DEPTH = 100

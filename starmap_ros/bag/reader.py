@@ -17,22 +17,14 @@ from pathlib import Path
 
 from starmap_ros.bag.storage import STORAGE_SUFFIXES, BagError, guarded, open_storage
 from starmap_ros.bag.topics import (
-    DETECTION_ARRAY_TYPE,
-    IMAGE_TYPES,
-    POINTCLOUD_TYPE,
     TopicInfo,
     TopicSelection,
     collect_topics,
-    detection_candidates,
-    pointcloud_fields,
-    select_detections_topic,
 )
 from starmap_ros.bag.typestore import build_typestore
 
 # the names the bag tools (and tests) have always imported from here
-__all__ = ["DETECTION_ARRAY_TYPE", "IMAGE_TYPES", "POINTCLOUD_TYPE", "STORAGE_SUFFIXES", "BagError", "BagMessage",
-           "BagReader", "TopicInfo", "build_typestore", "detection_candidates", "open_bag", "pointcloud_fields",
-           "select_detections_topic"]
+__all__ = ["BagMessage", "BagReader", "open_bag"]
 
 
 @dataclass(frozen=True)

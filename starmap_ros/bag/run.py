@@ -34,7 +34,8 @@ import numpy as np
 
 from starmap_ros.bag.frames import FrameAccounting, choose_inputs, iter_frames
 from starmap_ros.bag.params import load_settings, settings_dict
-from starmap_ros.bag.reader import BagError, BagReader
+from starmap_ros.bag.reader import BagReader
+from starmap_ros.bag.storage import BagError
 from starmap_ros.bag.writer import BagWriter, atomic_directory
 from starmap_ros.core.geometry import quaternion_from_matrix
 from starmap_ros.ros.parameters import frame_refiner

@@ -26,8 +26,9 @@ import numpy as np
 from starmap_ros.bag import evaluate as ev
 from starmap_ros.bag.frames import FrameAccounting, choose_inputs, iter_frames
 from starmap_ros.bag.params import ParamsError, default_params_path, load_settings, write_tuned_params
-from starmap_ros.bag.reader import BagError, BagReader
+from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.run import RunOptions, open_session
+from starmap_ros.bag.storage import BagError
 from starmap_ros.bag.writer import atomic_directory
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.core.crop import CropTransform

@@ -46,16 +46,7 @@ import numpy as np
 
 from starmap_ros.core.boxes import clip_to_image, validate_box
 from starmap_ros.core.crop import DEFAULT_CROP_SCALE, CropTransform, grid_to_crop
-from starmap_ros.core.intrinsics import (  # noqa: F401  (the intrinsics are part of this module's interface)
-    CameraMatrixError,
-    DistortionCoefficientsError,
-    DistortionModelError,
-    FocalLengthError,
-    ImageSizeError,
-    IntrinsicsError,
-    NonFiniteIntrinsicsError,
-    PinholeIntrinsics,
-)
+from starmap_ros.core.intrinsics import PinholeIntrinsics
 
 VIEW_FLIP = np.diag([1.0, -1.0, -1.0])  # D: optical <-> view frame
 

@@ -41,7 +41,7 @@ import numpy as np
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.ros.image_codec import is_rosbags_type
 from starmap_ros.ros.result_messages import PinholeCamera, object_position
-from starmap_ros.runtime.pipeline import FrameResult, ObjectResult
+from starmap_ros.runtime.results import FrameResult, ObjectResult
 
 UNKNOWN_VARIANCE = -1.0
 IDENTITY_QUATERNION = (0.0, 0.0, 0.0, 1.0)

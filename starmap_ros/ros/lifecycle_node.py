@@ -22,8 +22,9 @@ import sys
 
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
 
-from starmap_ros.ros.node import NODE_NAME, StarMapNodeBase, StartupError, given_arguments
+from starmap_ros.ros.node import NODE_NAME, StarMapNodeBase, given_arguments
 from starmap_ros.ros.node import main as run_main
+from starmap_ros.ros.node_startup import StartupError
 
 __all__ = ["StarMapLifecycleNode", "main"]
 

@@ -70,7 +70,7 @@ from starmap_ros.ros.reporting import Reporter
 from starmap_ros.runtime.input_gate import DROP_REASONS, InputGate, jump_message, stamp_to_ns
 from starmap_ros.runtime.pipeline import StarMapPipeline
 
-__all__ = ["NODE_NAME", "StarMapNode", "StarMapNodeBase", "StartupError", "main"]
+__all__ = ["NODE_NAME", "StarMapNode", "StarMapNodeBase", "main"]
 
 NODE_NAME = "starmap_node"
 

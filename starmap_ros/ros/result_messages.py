@@ -24,7 +24,7 @@ import numpy as np
 
 from starmap_ros.ros.image_codec import array_to_image
 from starmap_ros.ros.pointcloud import KEYPOINT_DTYPE, structured_to_pointcloud2
-from starmap_ros.runtime.pipeline import FrameResult, ObjectResult
+from starmap_ros.runtime.results import FrameResult, ObjectResult
 
 NO_ESTIMATE_QUATERNION = (0.0, 0.0, 0.0, 0.0)
 _AXIS_COLOURS = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))  # x red, y green, z blue

@@ -29,12 +29,10 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Protocol
 
-from starmap_ros.runtime.frame_slot import LatestFrameSlot
-from starmap_ros.runtime.stamp_sync import SYNC_DROP_REASONS, MatchedPair, StampIndexPairing, StampSynchronizer
+from starmap_ros.runtime.stamp_sync import MatchedPair, StampIndexPairing, StampSynchronizer
 
-__all__ = ["DROP_REASONS", "IMAGE_DROP_REASONS", "MAX_FUTURE_STAMP_S", "STAMP_JUMP_S", "STAMP_PROBLEMS",
-           "SYNC_DROP_REASONS", "Admission", "InputGate", "LatestFrameSlot", "MatchedPair", "PairingStrategy",
-           "StampIndexPairing", "StampSynchronizer", "jump_limit_s", "jump_message", "stamp_problem", "stamp_to_ns"]
+__all__ = ["DROP_REASONS", "IMAGE_DROP_REASONS", "MAX_FUTURE_STAMP_S", "STAMP_JUMP_S", "STAMP_PROBLEMS", "Admission",
+           "InputGate", "PairingStrategy", "jump_limit_s", "jump_message", "stamp_problem", "stamp_to_ns"]
 
 MAX_FUTURE_STAMP_S = 10.0  # s; clocks of one robot agree far better, a larger lead is a broken stamp
 STAMP_JUMP_S = 2.0  # s; a stamp this far behind the last paired one is a restart, not a late message

@@ -52,8 +52,7 @@ from starmap_ros.runtime.results import (
     PreparedCrops,
 )
 
-__all__ = ["REJECTED_PREFIX", "STATUS_DEGENERATE", "STATUS_OK", "STATUS_TOO_FEW", "DecodeConfig", "FrameResult",
-           "FrameTiming", "ModelRunner", "ObjectResult", "PreparedCrops", "StarMapPipeline"]
+__all__ = ["DecodeConfig", "ModelRunner", "StarMapPipeline"]
 
 class ModelRunner(Protocol):
     """What the pipeline needs from a model: its ``ModelSpec`` and a batched ``run`` (``StarMapSession``)."""

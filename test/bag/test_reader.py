@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from starmap_ros.bag.reader import BagError, BagReader, select_detections_topic
+from starmap_ros.bag.reader import BagReader
+from starmap_ros.bag.storage import BagError
+from starmap_ros.bag.topics import select_detections_topic
 from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, storage_file, write_bag
 
 FIXTURES = Path(__file__).resolve().parents[2] / ".." / "shared" / "fixtures" / "rosbag2"

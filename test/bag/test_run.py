@@ -11,8 +11,9 @@ import pytest
 from starmap_ros.bag import messages
 from starmap_ros.bag.cli import main as cli_main
 from starmap_ros.bag.params import ParamsError
-from starmap_ros.bag.reader import BagError, BagReader
+from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.run import RunOptions, run_bag
+from starmap_ros.bag.storage import BagError
 from starmap_ros.bag.writer import BagWriter
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import yaml
 
-from starmap_ros.bag.reader import BagError, BagReader
+from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.run import RunOptions, run_bag
+from starmap_ros.bag.storage import BagError
 from starmap_ros.core.geometry import matrix_from_quaternion, rotation_error
 from starmap_ros.runtime.package_files import find_package_file
 from test.bag.bag_factory import PERIOD_NS, START_NS, Scene, make_scenes, tiny_model, write_bag

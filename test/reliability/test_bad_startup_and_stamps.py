@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from starmap_ros.ros.dds_env import dds_environment
-from starmap_ros.ros.node import StartupError
+from starmap_ros.ros.node_startup import StartupError
 from starmap_ros.ros.parameters import PARAMETER_NAMES, SPECS, NodeSettings
 from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.runtime.session import ModelLoadError, StarMapSession
@@ -34,7 +34,8 @@ from test.runtime.tiny_model import build_tiny_model
 
 # --- stamps and pairing ------------------------------------------------------------------------------------
 def test_stamp_checks_and_jump_reset_in_the_synchroniser():
-    from starmap_ros.runtime.input_gate import StampSynchronizer, stamp_problem
+    from starmap_ros.runtime.input_gate import stamp_problem
+    from starmap_ros.runtime.stamp_sync import StampSynchronizer
 
     now = 1_700_000_000 * 10**9
     assert stamp_problem(0, now, 10.0) == "zero_stamp"

@@ -16,8 +16,10 @@ from hypothesis import strategies as st
 
 from starmap_ros.core.boxes import DROP_REASONS
 from starmap_ros.ros.parameters import PARAMETERS, NodeSettings
-from starmap_ros.runtime.input_gate import SYNC_DROP_REASONS, LatestFrameSlot, StampSynchronizer
-from starmap_ros.runtime.pipeline import STATUS_DEGENERATE, STATUS_OK, STATUS_TOO_FEW, DecodeConfig, StarMapPipeline
+from starmap_ros.runtime.frame_slot import LatestFrameSlot
+from starmap_ros.runtime.pipeline import DecodeConfig, StarMapPipeline
+from starmap_ros.runtime.results import STATUS_DEGENERATE, STATUS_OK, STATUS_TOO_FEW
+from starmap_ros.runtime.stamp_sync import SYNC_DROP_REASONS, StampSynchronizer
 from test.reliability.fuzz_support import FLOATS, _always, fuzz_pair
 
 

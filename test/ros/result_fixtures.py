@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from starmap_ros.runtime.pipeline import FrameResult, FrameTiming, ObjectResult
+from starmap_ros.runtime.results import FrameResult, FrameTiming, ObjectResult
 
 IMAGE_SHAPE = (100, 140)  # H, W: the assumed camera has f = 140 px and its principal point at (69.5, 49.5)
 QUARTER_TURN_Z = (0.0, 0.0, math.sqrt(0.5), math.sqrt(0.5))  # x, y, z, w: 90 degrees about the optical z

@@ -12,13 +12,8 @@ from std_msgs.msg import Header as RclpyHeader
 from starmap_ros.core.boxes import DROP_REASONS, Boxes, box_drop_reasons, validate_box, validate_boxes
 from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
 from starmap_ros.ros.pointcloud import BOX_TABLE_DTYPE, PointCloudError, structured_to_pointcloud2
-from test.ros.vision_msgs_defs import (
-    DETECTION2D_ARRAY,
-    cdr_round_trip,
-    make_detection2d_array,
-    make_header,
-    typestore,
-)
+from starmap_ros.ros.vision_msgs_types import DETECTION2D_ARRAY
+from test.ros.vision_msgs_defs import cdr_round_trip, make_detection2d_array, make_header, typestore
 
 
 def detections_msg(*args, **kwargs):

@@ -15,10 +15,9 @@ import os
 import numpy as np
 import pytest
 
-from starmap_ros.ros.vision_msgs_types import DETECTION2D_ARRAY, VISION_MSGS_DEFINITIONS, vision_msgs_typestore
+from starmap_ros.ros.vision_msgs_types import DETECTION2D_ARRAY, vision_msgs_typestore
 
-__all__ = ["DETECTION2D_ARRAY", "VISION_MSGS_DEFINITIONS", "cdr_round_trip", "make_detection2d_array",
-           "make_header", "rclpy_vision_msgs", "typestore"]
+__all__ = ["cdr_round_trip", "make_detection2d_array", "make_header", "rclpy_vision_msgs", "typestore"]
 
 
 def rclpy_vision_msgs():

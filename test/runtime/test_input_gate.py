@@ -11,21 +11,18 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from starmap_ros.runtime.frame_slot import LatestFrameSlot
 from starmap_ros.runtime.input_gate import (
     DROP_REASONS,
     IMAGE_DROP_REASONS,
     MAX_FUTURE_STAMP_S,
     STAMP_JUMP_S,
-    SYNC_DROP_REASONS,
     InputGate,
-    LatestFrameSlot,
-    MatchedPair,
-    StampIndexPairing,
-    StampSynchronizer,
     jump_limit_s,
     jump_message,
     stamp_to_ns,
 )
+from starmap_ros.runtime.stamp_sync import SYNC_DROP_REASONS, MatchedPair, StampIndexPairing, StampSynchronizer
 
 MS = 1_000_000  # nanoseconds per millisecond
 

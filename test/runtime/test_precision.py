@@ -47,7 +47,8 @@ def test_node_loads_the_int8_model(tmp_path, monkeypatch):
     import rclpy
     from rclpy.parameter import Parameter
 
-    from starmap_ros.ros.node import StarMapNode, StartupError
+    from starmap_ros.ros.node import StarMapNode
+    from starmap_ros.ros.node_startup import StartupError
 
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     fp32 = build_tiny_model(tmp_path / "m.onnx")
