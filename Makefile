@@ -123,6 +123,18 @@ confidence: venv
 filter-eval: venv
 	$(PY) -m training.filter_eval --out reports/filter --kinds orbit turn --seeds 10 11 12 13 14 15 --frames 40
 
+## make meshes: real registry meshes (issue 15): apt-get download torcs-data, redeclipse-data (nieb, CC0) and
+## morse-simulator-data (no install), extract only the needed files, convert with assimp (installs assimp-utils
+## when missing), normalise to the canonical frame from training/meshes/models.csv, snap keypoints; writes
+## data/meshes/ (obj/, models.jsonl) and the contact sheets docs/meshes_<source>.png. Needs root (or sudo) for apt.
+MESH_SOURCES ?= torcs,redeclipse,morse
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+.PHONY: meshes
+meshes: venv
+	@command -v assimp >/dev/null || { $(SUDO) apt-get update && $(SUDO) apt-get install -y assimp-utils; }
+	@ls data/meshes/debs/*.deb >/dev/null 2>&1 || $(SUDO) apt-get update
+	$(PY) -m training.meshes --out data/meshes --sources $(MESH_SOURCES) --sheets docs
+
 ## make bench: the benchmark suite; writes BENCHMARKS.md (and bench_out/benchmarks.json). With the training
 ## data present (make data) it also measures the shipped model's FP32 vs INT8 accuracy.
 bench: venv

@@ -62,21 +62,23 @@ import csv, json, os, re, sys
 
 def row(name):
     report, log = f"reports/abl_{name}/report.json", f"runs/abl_{name}/train_log.csv"
-    if not (os.path.isfile(report) and os.path.isfile(log)):
+    if not all(map(os.path.isfile, (report, log, f"runs/abl_{name}/summary.json"))):
         return None
     split = json.load(open(report))["splits"]["test"]
     plain = split["rotation"]["predicted/depth"]["overall"]
     sym = split["rotation_sym"]["predicted/depth"]["overall"]
     rows = list(csv.DictReader(open(log)))
     rate = sorted(float(r["images_per_s"]) for r in rows)[len(rows) // 2]
+    summary = json.load(open(f"runs/abl_{name}/summary.json"))
+    steps, wall = summary["metrics"]["step"], summary["wall_time_s"]
     loads = re.findall(r"load average: ([\d.]+)", open(f"runs/abl_{name}/uptime.txt").read())
     cells = [plain["acc_pi6"], plain["acc_pi18"], plain["med_err_deg"], sym["acc_pi6"], sym["acc_pi18"],
              sym["med_err_deg"]]
     return (f"| {name} | " + " | ".join(f"{c:.1f}" if i in (2, 5) else f"{c:.3f}" for i, c in enumerate(cells))
-            + f" | {rows[-1]['step']} | {rate:.1f} | {' -> '.join(loads)} |")
+            + f" | {steps} | {float(rows[0]['elapsed_s']):.0f} | {rate:.1f} | {16 * steps / wall:.1f} | {' -> '.join(loads)} |")
 
 lines = ["| run | Acc@pi/6 | Acc@pi/18 | MedErr deg | sym Acc@pi/6 | sym Acc@pi/18 | sym MedErr deg | steps | "
-         "images/s (median log row) | load 1 min start -> end |", "|---" * 10 + "|"]
+         "s to first log row | images/s (median log row) | images/s (steps x 16 / wall) | load 1 min start -> end |", "|---" * 12 + "|"]
 lines += [r for r in map(row, sys.argv[1:]) if r]
 open("reports/ablation.md", "w").write("\n".join(lines) + "\n")
 print("\n".join(lines))

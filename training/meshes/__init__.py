@@ -1,0 +1,13 @@
+"""Real artist-made meshes from Debian packages, normalised to the canonical frame with category keypoints.
+
+    python -m training.meshes --out data/meshes --sources torcs,redeclipse,morse
+
+Steps (one module each): ``sources`` (which package, licence, archive paths, format), ``fetch`` (apt-get download
+and extract only those paths), ``convert`` (assimp to OBJ, scenes split by top-level object), ``objfile`` (a small
+OBJ reader / writer), ``labels`` (the reviewed table ``models.csv``: category, up / front axes, symmetry, split),
+``normalise`` (canonical frame: z up, front toward -y, centred, largest side 1), ``keypoints`` (per-category
+anchors in the canonical box snapped onto the surface), ``real_instance`` (a normalised mesh as a
+``training.synthetic.instance.Instance``, so the synthetic scene renderer and visibility work unchanged) and
+``contact_sheet`` (azimuth 0 / 90 / 180 renders to check fronts by eye). Never anything from Debian's
+``sweethome3d*`` packages: they are reserved for independent evaluation.
+"""
