@@ -10,7 +10,6 @@ practical), and still talk to them only through DDS messages and services from a
 
 from __future__ import annotations
 
-import threading
 import time
 from pathlib import Path
 
@@ -35,6 +34,7 @@ from starmap_ros.runtime.pipeline import StarMapPipeline  # noqa: E402
 from starmap_ros.tools.node_driver import NodeDriver, blob_image, box_table, set_stamp  # noqa: E402
 from starmap_ros.tools.node_process import NodeProcess, stop_quietly, write_params_file  # noqa: E402
 from starmap_ros.tools.tiny_model import write_tiny_model  # noqa: E402
+from test.ros.spun_node import SpunNode  # noqa: E402
 
 DOMAIN_ID = 57  # unique among the tests (grep DOMAIN_ID)
 REPO = Path(__file__).resolve().parents[2]
@@ -256,41 +256,6 @@ def _bad_compressed_images_are_counted(driver, compressed_pub, image, publish_go
 
 
 # --- in-process nodes (injected runner / lifecycle), DDS messages only ------------------------------------------
-class SpunNode:
-    """A node class built on its own context in this process and spun by an executor thread."""
-
-    def __init__(self, node_class, parameters: dict, runner=None):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.parameter import Parameter
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
-        overrides = [Parameter(k, value=v) for k, v in parameters.items()]
-        self.node = node_class(context=self.context, parameter_overrides=overrides, runner=runner)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
-        try:
-            self.executor.spin()
-        except ExternalShutdownException:
-            pass
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.thread.join(timeout=5.0)
-        self.node.close()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
 class FocalOracle:
     """The dot oracle as the node's runner; ``crop_focals`` are set per frame by the test (the oracle needs
     each crop's focal length, which a real network has learned instead)."""
@@ -326,7 +291,7 @@ def test_camera_info_perspective_crops_and_bad_camera_info_over_dds(dds_env):
     image, boxes, truths = off_axis_scene()  # 0, 15, 30 and 40 degrees off axis, 100-degree camera
     runner = FocalOracle()
     spun = SpunNode(StarMapNode, {"model_path": "unused", "detections_type": "box_table", "use_camera_info": True,
-                                  "sync_slop": 0.0, "diagnostics_period": 0.5, "threads": 1}, runner)
+                                  "sync_slop": 0.0, "diagnostics_period": 0.5, "threads": 1}, DOMAIN_ID, runner)
     driver = NodeDriver(DOMAIN_ID)
     try:
         info_pub = driver.node.create_publisher(CameraInfo, "/camera_info", QoSProfile(depth=5))
@@ -384,7 +349,7 @@ def test_lifecycle_node_outputs_only_while_active(dds_env, model):
     from starmap_ros.ros.lifecycle_node import StarMapLifecycleNode
 
     spun = SpunNode(StarMapLifecycleNode, {"model_path": str(model), "detections_type": "box_table",
-                                           "class_names": "box", "sync_slop": 0.0, "threads": 1})
+                                           "class_names": "box", "sync_slop": 0.0, "threads": 1}, DOMAIN_ID)
     driver = NodeDriver(DOMAIN_ID)
     image, table = blob_image(HEIGHT, WIDTH, BOXES), box_table(BOXES)
     try:

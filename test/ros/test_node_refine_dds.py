@@ -12,7 +12,6 @@ messages and its parameter service (``NodeDriver``).
 from __future__ import annotations
 
 import shutil
-import threading
 import time
 
 import numpy as np
@@ -21,12 +20,14 @@ import pytest
 from starmap_ros.core.geometry import matrix_from_quaternion, rotation_error
 from starmap_ros.ros.dds_env import dds_environment
 from starmap_ros.ros.detection_messages import boxes_from_box_table
+from starmap_ros.ros.node import StarMapNode
 from starmap_ros.runtime.package_files import find_package_file
 from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.runtime.refine import FrameRefiner, RefineConfig
 from starmap_ros.runtime.session import StarMapSession
 from starmap_ros.tools.node_driver import NodeDriver, box_table
 from test.bag.test_run_refine import still_scenes
+from test.ros.spun_node import SpunNode
 from test.ros.vision_msgs_defs import rclpy_vision_msgs
 
 DOMAIN_ID = 71  # unique among the tests (grep DOMAIN_ID)
@@ -53,43 +54,14 @@ def dds_env(monkeypatch):
             monkeypatch.setenv(key, value)
 
 
-class SpunNode:
-    """A StarMapNode on its own context in this process, spun by an executor thread."""
-
-    def __init__(self, parameters: dict):
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.parameter import Parameter
-
-        from starmap_ros.ros.node import StarMapNode
-
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=DOMAIN_ID)
-        overrides = [Parameter(k, value=v) for k, v in parameters.items()]
-        self.node = StarMapNode(context=self.context, parameter_overrides=overrides)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self.thread.start()
-
-    def close(self) -> None:
-        import rclpy
-
-        self.executor.shutdown()
-        self.thread.join(timeout=5.0)
-        self.node.close()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
 @pytest.fixture
 def session(dds_env, model):
     """(node, driver, ~/detections inbox, ~/poses inbox) with the node subscribed."""
     from geometry_msgs.msg import PoseArray
     from vision_msgs.msg import Detection3DArray
 
-    spun = SpunNode({"model_path": str(model), "detections_type": "box_table", "class_names": "box",
-                     "sync_slop": 0.0, "threads": 1, "diagnostics_period": 0.3})
+    spun = SpunNode(StarMapNode, {"model_path": str(model), "detections_type": "box_table", "class_names": "box",
+                     "sync_slop": 0.0, "threads": 1, "diagnostics_period": 0.3}, DOMAIN_ID)
     driver = NodeDriver(DOMAIN_ID)
     try:
         detections, poses = (driver.subscribe(Detection3DArray, "/starmap_node/detections"),
