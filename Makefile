@@ -135,6 +135,21 @@ meshes: venv
 	@ls data/meshes/debs/*.deb >/dev/null 2>&1 || $(SUDO) apt-get update
 	$(PY) -m training.meshes --out data/meshes --sources $(MESH_SOURCES) --sheets docs
 
+## make eval-realmesh: the shipped model on renders of held-out real meshes (issue 15; docs/realmesh.md). Renders
+## the table's test meshes of seen categories (realmesh) and every mesh of a novel category (realmesh_novel), 30
+## random views each, with the generator's randomisation, beside procedural test / novel splits of the same seed
+## and size (7 and 11 meshes x 30 views); evaluates all four (reports/eval_realmesh/report.md) and writes the
+## per-mesh figures with mesh-clustered standard errors (realmesh_meshes.md). About 2 min on 2 cores.
+REALMESH_DATA := data/eval_realmesh
+REALMESH_REPORTS := reports/eval_realmesh
+.PHONY: eval-realmesh
+eval-realmesh: meshes
+	$(PY) -m training.synthetic.generate --out $(REALMESH_DATA) --train 0 --val 0 --test 210 --novel 330 \
+		--real-meshes data/meshes --real-split test --real-views 30 --seed 31 --workers 2 --quiet
+	$(PY) -m training.evaluate --model $(MODEL) --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
+		--out $(REALMESH_REPORTS) --latency-runs 0 --no-progress
+	$(PY) -m training.realmesh_summary --report $(REALMESH_REPORTS) --data $(REALMESH_DATA)
+
 ## make bench: the benchmark suite; writes BENCHMARKS.md (and bench_out/benchmarks.json). With the training
 ## data present (make data) it also measures the shipped model's FP32 vs INT8 accuracy.
 bench: venv

@@ -27,6 +27,10 @@ VARIANT_LABELS = {
 }
 SOLVER_LABELS = {"depth": "depth (similarity)", "pnp": "weak-perspective PnP"}
 
+# Report headings of the splits (training.synthetic.realmesh: renders of held-out real meshes).
+SPLIT_LABELS = {"novel": " (novel categories, Table 5)", "realmesh": " (held-out real meshes, seen categories)",
+                "realmesh_novel": " (real meshes of novel categories)"}
+
 
 def _json_safe(value: Any) -> Any:
     """NaN and infinities become null so the file is strict JSON."""
@@ -151,7 +155,7 @@ def markdown(report: dict[str, Any]) -> str:
             "",
         ]
     for name, split in report["splits"].items():
-        novel = " (novel categories, Table 5)" if name == "novel" else ""
+        novel = SPLIT_LABELS.get(name, "")
         lines += [
             f"## Split `{name}`{novel}: {split['n']} objects, {split['seconds']:.1f} s",
             "",

@@ -18,6 +18,9 @@ Dense surface targets (``--dense``, off by default): each sample also gets ``ima
 the object's optical depth as uint16 (``training.dense_targets``; records carry ``extra["depth_image"]`` and
 ``extra["depth_scale"]``). Without the flag nothing of it is written and the manifest is unchanged.
 
+Real meshes (``--real-meshes DIR``, off by default): ``make meshes``'s meshes with the same randomisation, as
+``realmesh.jsonl`` / ``realmesh_novel.jsonl`` (held-out meshes) or appended to train / val (``realmesh``).
+
 Splits: train / val / test cycle through the seen categories, ``novel`` through ``NOVEL_CATEGORIES`` (held
 out entirely). Every sample has its own random generator seeded by (seed, split, index), so the output is
 byte-identical for the same arguments whatever the number of workers. Workers are processes that are
@@ -42,6 +45,7 @@ from tqdm import tqdm
 
 from training.dense_targets import DEPTH_SCALE, encode_depth
 from training.records import SPLITS, SampleRecord, write_records
+from training.synthetic import realmesh
 from training.synthetic.categories import NOVEL_CATEGORIES, SEEN_CATEGORIES
 from training.synthetic.scene import SampleConfig, generate_sample_frame
 from training.synthetic.templates import DEFAULT_INSTANCES, compute_templates, write_templates
@@ -51,13 +55,15 @@ GENERATOR_VERSION = 1  # bump when the output for the same arguments changes
 RECYCLE_SAMPLES = 200
 IMAGE_FORMATS = ("png", "jpg")
 WIDE_FIELDS = ("wide_fov_deg", "wide_offset", "wide_span")
+REAL_FIELDS = ("real_meshes", "real_split", "real_views", "real_val_views")
 
 
 @dataclass(frozen=True)
 class GenerateConfig:
     """What to generate: samples per split, image side in pixels, seed, image format, template instances, and
     optionally wide cameras (``wide_fov_deg`` (low, high) degrees, None = off; ``wide_offset``, ``wide_span``:
-    see ``wide.WideCameraConfig``)."""
+    see ``wide.WideCameraConfig``), and optionally real meshes (``real_meshes``: the ``make meshes`` folder,
+    None = off; ``real_split``, ``real_views``, ``real_val_views``: see ``realmesh``)."""
 
     train: int = 20000
     val: int = 500
@@ -71,6 +77,10 @@ class GenerateConfig:
     wide_offset: float = WideCameraConfig.offset
     wide_span: tuple[float, float] = WideCameraConfig.span
     dense: bool = False
+    real_meshes: str | None = None
+    real_split: str = "test"
+    real_views: int = 10
+    real_val_views: int = 1
 
     def __post_init__(self) -> None:
         bad = {s: n for s, n in self.counts().items() if n < 0}
@@ -83,6 +93,7 @@ class GenerateConfig:
         if self.seed < 0 or self.template_instances < 1:
             raise ValueError("--seed must be >= 0 and --template-instances >= 1")
         self.sample_config()  # validates the wide-camera options
+        self.real_blocks()  # validates the real-mesh options and the mesh table
 
     def sample_config(self) -> SampleConfig | None:
         """The per-sample config: None (the default scenes) unless wide cameras are on."""
@@ -93,7 +104,19 @@ class GenerateConfig:
         return SampleConfig(size=self.size, wide=wide)
 
     def counts(self) -> dict[str, int]:
+        """Procedural samples per split."""
         return {"train": self.train, "val": self.val, "test": self.test, "novel": self.novel}
+
+    def real_blocks(self) -> dict:
+        """Output split -> (real models, views per model); {} without ``real_meshes``."""
+        return realmesh.real_blocks(self.real_meshes, self.real_split, self.real_views, self.real_val_views)
+
+    def file_counts(self) -> dict[str, int]:
+        """Records per output file (<split>.jsonl): the procedural counts plus the real-mesh views."""
+        counts = self.counts()
+        for split, (models, views) in self.real_blocks().items():
+            counts[split] = counts.get(split, 0) + len(models) * views
+        return counts
 
     def to_json(self) -> dict:
         """The config as stored in the manifest (with the generator version and the category split); the wide
@@ -103,6 +126,10 @@ class GenerateConfig:
             fields = {k: v for k, v in fields.items() if k not in WIDE_FIELDS}
         if not self.dense:
             fields.pop("dense")
+        if self.real_meshes is None:
+            fields = {k: v for k, v in fields.items() if k not in REAL_FIELDS}
+        else:
+            fields["real_models"] = realmesh.blocks_digest(self.real_blocks())
         fields = json.loads(json.dumps(fields))  # tuples as lists, as they come back from the manifest
         return {**fields, "version": GENERATOR_VERSION, "seen_categories": list(SEEN_CATEGORIES),
                 "novel_categories": list(NOVEL_CATEGORIES)}
@@ -138,12 +165,19 @@ def depth_path(split: str, index: int) -> str:
 
 def render_sample_depth(config: GenerateConfig, split: str, index: int
                         ) -> tuple[np.ndarray, SampleRecord, np.ndarray | None]:
-    """``render_sample`` and, with ``config.dense``, the object's uint16 depth map (else None)."""
-    categories = split_categories(split)
-    category = categories[index % len(categories)]
-    image, record, frame = generate_sample_frame(category, sample_rng(config.seed, split, index), config.size,
-                                                 config.sample_config())
-    record = replace(record, image_path=image_path(split, index, config.image_format), split=split)
+    """``render_sample`` and, with ``config.dense``, the object's uint16 depth map (else None). Indexes past the
+    split's procedural count are its real-mesh views (``GenerateConfig.file_counts``)."""
+    procedural = config.counts().get(split, 0)
+    if index < procedural:
+        categories = split_categories(split)
+        image, record, frame = generate_sample_frame(categories[index % len(categories)],
+                                                     sample_rng(config.seed, split, index), config.size,
+                                                     config.sample_config())
+        record = replace(record, split=split)
+    else:
+        image, record, frame = realmesh.block_view(config.real_blocks(), split, index - procedural, config.seed,
+                                                   config.size, config.sample_config())
+    record = replace(record, image_path=image_path(split, index, config.image_format))
     if not config.dense:
         return image, record, None
     depth = encode_depth(np.where(frame.labels == 0, frame.depth, np.inf))
@@ -199,7 +233,7 @@ def load_manifest(out) -> dict | None:
 
 
 def _cache_is_complete(out: Path, manifest: dict) -> bool:
-    for split, n in manifest["config_counts"].items():
+    for split, n in manifest["config_counts"].items():  # per output file
         path = out / f"{split}.jsonl"
         if not path.exists() or sum(1 for line in path.open(encoding="utf-8") if line.strip()) != n:
             return False
@@ -209,13 +243,13 @@ def _cache_is_complete(out: Path, manifest: dict) -> bool:
 def _clear(out: Path) -> None:
     """Remove this generator's outputs (and nothing else) from ``out``."""
     shutil.rmtree(out / "images", ignore_errors=True)
-    for name in [f"{s}.jsonl" for s in SPLITS] + ["templates.json", "manifest.json"]:
+    for name in [f"{s}.jsonl" for s in (*SPLITS, *realmesh.REAL_TEST_FILES)] + ["templates.json", "manifest.json"]:
         (out / name).unlink(missing_ok=True)
 
 
 def _tasks(config: GenerateConfig, out: Path, chunk: int) -> list[tuple]:
     return [(config, str(out), split, start, min(start + chunk, n))
-            for split, n in config.counts().items() for start in range(0, n, chunk)]
+            for split, n in config.file_counts().items() for start in range(0, n, chunk)]
 
 
 def _run_tasks(tasks: list[tuple], workers: int, chunk: int, progress: bool) -> list[tuple]:
@@ -257,21 +291,24 @@ def generate_dataset(out, config: GenerateConfig, workers: int = 2, chunk: int =
         if _cache_is_complete(out, manifest):
             return manifest
     _clear(out)
-    for split in SPLITS:
+    counts = config.file_counts()
+    for split in counts:
         (out / "images" / split).mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     results = _run_tasks(_tasks(config, out, chunk), workers, chunk, progress)
     elapsed = time.perf_counter() - started
-    by_split: dict[str, list[SampleRecord]] = {split: [] for split in SPLITS}
-    for split, _start, records in sorted(results, key=lambda r: (SPLITS.index(r[0]), r[1])):
+    by_split: dict[str, list[SampleRecord]] = {split: [] for split in counts}
+    for split, _start, records in sorted(results, key=lambda r: (list(counts).index(r[0]), r[1])):
         by_split[split].extend(records)
     for split, records in by_split.items():
         write_records(str(out / f"{split}.jsonl"), records)
     write_templates(out / "templates.json", compute_templates(config.template_instances, config.seed))
-    manifest = {"config": config.to_json(), "config_counts": config.counts(),
+    manifest = {"config": config.to_json(), "config_counts": counts,
                 "splits": {split: _summary(records) for split, records in by_split.items()}}
+    if config.real_meshes is not None:  # which meshes each file holds
+        manifest["real_models"] = {s: [m.id for m in ms] for s, (ms, _) in config.real_blocks().items()}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
-    total = sum(config.counts().values())
+    total = sum(counts.values())
     if progress and total:
         print(f"generated {total} samples in {elapsed:.1f} s ({total / elapsed:.1f} images/s, "
               f"{workers} workers) into {out}", file=sys.stderr)
@@ -303,6 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--dense", action="store_true",
                         help="also write each object's uint16 depth map for dense surface targets "
                              "(training.train --dense-targets; default: off)")
+    realmesh.add_arguments(parser)
     parser.add_argument("--chunk", type=int, default=25, help="samples per worker task")
     parser.add_argument("--overwrite", action="store_true",
                         help="regenerate even if --out holds a cache made with other arguments")
@@ -316,7 +354,8 @@ def main(argv=None) -> int:
         wide_fov = None if args.wide_fov_deg is None else tuple(args.wide_fov_deg)
         config = GenerateConfig(args.train, args.val, args.test, args.novel, args.size, args.seed,
                                 args.image_format, args.template_instances, wide_fov, args.wide_offset,
-                                tuple(args.wide_span), args.dense)
+                                tuple(args.wide_span), args.dense, args.real_meshes, args.real_split,
+                                args.real_views, args.real_val_views)
         manifest = generate_dataset(args.out, config, args.workers, args.chunk, args.overwrite,
                                     progress=not args.quiet)
     except ValueError as exc:

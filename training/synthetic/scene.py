@@ -15,6 +15,7 @@ the sample points of a symmetry-breaking feature (a bottle's label) gives the vi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import cv2
@@ -285,9 +286,19 @@ def generate_sample_frame(category: str, rng: np.random.Generator, size: int = 2
                           config: SampleConfig | None = None, renderer: Renderer | None = None
                           ) -> tuple[np.ndarray, SampleRecord, Frame]:
     """``generate_sample`` and the rendered Frame (depth, labels; the object is label 0)."""
+    return generate_instance_frame(lambda r: build_instance(category, int(r.integers(0, 2**31 - 1))), rng, size,
+                                   config, renderer)
+
+
+def generate_instance_frame(make_instance: Callable[[np.random.Generator], Instance], rng: np.random.Generator,
+                            size: int = 256, config: SampleConfig | None = None, renderer: Renderer | None = None
+                            ) -> tuple[np.ndarray, SampleRecord, Frame]:
+    """``generate_sample_frame`` for any object: ``make_instance(rng)`` builds the instance of each try (a
+    procedural build, or a real mesh restyled with random materials), then the view, occluders, background,
+    light and degradations are drawn from ``rng`` as for procedural samples."""
     config = replace(config or SampleConfig(), size=size)
     for attempt in range(config.max_tries):
-        instance = build_instance(category, int(rng.integers(0, 2**31 - 1)))
+        instance = make_instance(rng)
         radius = float(np.linalg.norm(instance.vertices(), axis=1).max())
         if config.wide is None:
             rotation, translation, camera = sample_view(rng, config, radius)
