@@ -33,7 +33,6 @@ import argparse
 import json
 import multiprocessing
 import os
-import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, replace
@@ -46,6 +45,7 @@ from tqdm import tqdm
 from training.dense_targets import DEPTH_SCALE, encode_depth
 from training.records import SPLITS, SampleRecord, write_records
 from training.synthetic import realmesh
+from training.synthetic.cache import cache_is_complete, clear_outputs, load_manifest, split_summary
 from training.synthetic.categories import NOVEL_CATEGORIES, SEEN_CATEGORIES
 from training.synthetic.scene import SampleConfig, generate_sample_frame
 from training.synthetic.templates import DEFAULT_INSTANCES, compute_templates, write_templates
@@ -204,49 +204,6 @@ def _render_chunk(task) -> tuple[str, int, list[SampleRecord]]:
     return split, start, records
 
 
-def _summary(records: list[SampleRecord]) -> dict:
-    """Deterministic figures of a split: per-category counts, keypoint counts, visibility, flags."""
-    if not records:
-        return {"samples": 0}
-    counts = [r.num_keypoints for r in records]
-    per_category: dict[str, int] = {}
-    for r in records:
-        per_category[r.category] = per_category.get(r.category, 0) + 1
-    return {
-        "samples": len(records), "per_category": dict(sorted(per_category.items())),
-        "keypoints_min": min(counts), "keypoints_max": max(counts),
-        "visible_fraction": round(sum(sum(r.visible) for r in records) / max(sum(counts), 1), 4),
-        "truncated_fraction": round(sum(r.truncated for r in records) / len(records), 4),
-        "occluded_fraction": round(sum(r.occluded for r in records) / len(records), 4),
-    }
-
-
-def load_manifest(out) -> dict | None:
-    """The cache's manifest, or None when there is none (no cache or an interrupted run)."""
-    path = Path(out) / "manifest.json"
-    if not path.exists():
-        return None
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path} is not valid JSON ({exc}); delete it or pass --overwrite") from exc
-
-
-def _cache_is_complete(out: Path, manifest: dict) -> bool:
-    for split, n in manifest["config_counts"].items():  # per output file
-        path = out / f"{split}.jsonl"
-        if not path.exists() or sum(1 for line in path.open(encoding="utf-8") if line.strip()) != n:
-            return False
-    return (out / "templates.json").exists()
-
-
-def _clear(out: Path) -> None:
-    """Remove this generator's outputs (and nothing else) from ``out``."""
-    shutil.rmtree(out / "images", ignore_errors=True)
-    for name in [f"{s}.jsonl" for s in (*SPLITS, *realmesh.REAL_TEST_FILES)] + ["templates.json", "manifest.json"]:
-        (out / name).unlink(missing_ok=True)
-
-
 def _tasks(config: GenerateConfig, out: Path, chunk: int) -> list[tuple]:
     return [(config, str(out), split, start, min(start + chunk, n))
             for split, n in config.file_counts().items() for start in range(0, n, chunk)]
@@ -288,9 +245,9 @@ def generate_dataset(out, config: GenerateConfig, workers: int = 2, chunk: int =
                     if stored.get(k) != wanted.get(k)}
             raise ValueError(f"{out} holds a cache made with other arguments (stored, requested): {diff}; "
                              "pass --overwrite to regenerate it, or choose another --out")
-        if _cache_is_complete(out, manifest):
+        if cache_is_complete(out, manifest):
             return manifest
-    _clear(out)
+    clear_outputs(out)
     counts = config.file_counts()
     for split in counts:
         (out / "images" / split).mkdir(parents=True, exist_ok=True)
@@ -304,7 +261,7 @@ def generate_dataset(out, config: GenerateConfig, workers: int = 2, chunk: int =
         write_records(str(out / f"{split}.jsonl"), records)
     write_templates(out / "templates.json", compute_templates(config.template_instances, config.seed))
     manifest = {"config": config.to_json(), "config_counts": counts,
-                "splits": {split: _summary(records) for split, records in by_split.items()}}
+                "splits": {split: split_summary(records) for split, records in by_split.items()}}
     if config.real_meshes is not None:  # which meshes each file holds
         manifest["real_models"] = {s: [m.id for m in ms] for s, (ms, _) in config.real_blocks().items()}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
