@@ -123,6 +123,14 @@ confidence: venv
 filter-eval: venv
 	$(PY) -m training.filter_eval --out reports/filter --kinds orbit turn --seeds 10 11 12 13 14 15 --frames 40
 
+## make ablation: issue 13's training levers at equal wall-clock budget (training/ablation.sh; docs/ablation.md).
+## ABLATION_MINUTES per run (default 5), ABLATION_RUNS to pick runs (default: all of the script's list).
+ABLATION_MINUTES ?= 5
+ABLATION_RUNS ?=
+.PHONY: ablation
+ablation: venv
+	MINUTES=$(ABLATION_MINUTES) PY=$(PY) bash training/ablation.sh $(ABLATION_RUNS)
+
 ## make meshes: real registry meshes (issue 15): apt-get download torcs-data, redeclipse-data (nieb, CC0) and
 ## morse-simulator-data (no install), extract only the needed files, convert with assimp (installs assimp-utils
 ## when missing), normalise to the canonical frame from training/meshes/models.csv, snap keypoints; writes

@@ -16,6 +16,7 @@ PY=${PY:-.venv/bin/python}
 DATA=${DATA:-data/synthetic/abl}
 MINUTES=${MINUTES:-5}
 THREADS=${THREADS:-2}
+BATCH=16  # crops per step; the table's steps x BATCH / wall images/s uses it
 VAL_SAMPLES=${VAL_SAMPLES:-150}
 ALL_RUNS=(base fold dense nocurr cv3 adamw cl base_s1)
 
@@ -49,7 +50,7 @@ train_and_evaluate() {
     echo "start $(uptime)" > "$out/uptime.txt"
     # shellcheck disable=SC2086  # flags are word lists on purpose
     "$PY" -m training.train --data "$DATA" --out "$out" --preset cpu_small --time-budget-minutes "$MINUTES" \
-        ${seed:+--seed $seed} --threads "$THREADS" --workers 1 --batch-size 16 --val-samples "$VAL_SAMPLES" \
+        ${seed:+--seed $seed} --threads "$THREADS" --workers 1 --batch-size "$BATCH" --val-samples "$VAL_SAMPLES" \
         --image-cache memmap --no-progress $flags > "runs/abl_$name.log" 2>&1
     echo "end   $(uptime)" >> "$out/uptime.txt"
     "$PY" -m training.evaluate --checkpoint "$out/last.pt" --data "$DATA" --split test --out "reports/abl_$name" \
@@ -57,7 +58,7 @@ train_and_evaluate() {
 }
 
 write_table() {  # reports/ablation.md: one row per finished run
-    "$PY" - "${ALL_RUNS[@]}" cv10 combined <<'EOF'
+    BATCH=$BATCH "$PY" - "${ALL_RUNS[@]}" cv10 combined <<'EOF'
 import csv, json, os, re, sys
 
 def row(name):
@@ -70,15 +71,17 @@ def row(name):
     rows = list(csv.DictReader(open(log)))
     rate = sorted(float(r["images_per_s"]) for r in rows)[len(rows) // 2]
     summary = json.load(open(f"runs/abl_{name}/summary.json"))
-    steps, wall = summary["metrics"]["step"], summary["wall_time_s"]
+    steps, wall, batch = summary["metrics"]["step"], summary["wall_time_s"], int(os.environ["BATCH"])
     loads = re.findall(r"load average: ([\d.]+)", open(f"runs/abl_{name}/uptime.txt").read())
     cells = [plain["acc_pi6"], plain["acc_pi18"], plain["med_err_deg"], sym["acc_pi6"], sym["acc_pi18"],
              sym["med_err_deg"]]
     return (f"| {name} | " + " | ".join(f"{c:.1f}" if i in (2, 5) else f"{c:.3f}" for i, c in enumerate(cells))
-            + f" | {steps} | {float(rows[0]['elapsed_s']):.0f} | {rate:.1f} | {16 * steps / wall:.1f} | {' -> '.join(loads)} |")
+            + f" | {steps} | {float(rows[0]['elapsed_s']):.0f} | {rate:.1f} | {batch * steps / wall:.1f}"
+            + f" | {' -> '.join(loads)} |")
 
 lines = ["| run | Acc@pi/6 | Acc@pi/18 | MedErr deg | sym Acc@pi/6 | sym Acc@pi/18 | sym MedErr deg | steps | "
-         "s to first log row | images/s (median log row) | images/s (steps x 16 / wall) | load 1 min start -> end |", "|---" * 12 + "|"]
+         "s to first log row | images/s (median log row) | images/s (steps x batch / wall) | load 1 min start -> end |",
+         "|---" * 12 + "|"]
 lines += [r for r in map(row, sys.argv[1:]) if r]
 open("reports/ablation.md", "w").write("\n".join(lines) + "\n")
 print("\n".join(lines))
