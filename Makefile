@@ -157,6 +157,11 @@ eval-realmesh: meshes
 	$(PY) -m training.evaluate --model $(MODEL) --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
 		--out $(REALMESH_REPORTS) --latency-runs 0 --no-progress
 	$(PY) -m training.realmesh_summary --report $(REALMESH_REPORTS) --data $(REALMESH_DATA)
+	$(PY) -m training.confidence_data --model $(MODEL) --data $(REALMESH_DATA) --split realmesh realmesh_novel \
+		--fit-splits --seed 0 --out $(REALMESH_DATA)/confidence_fp32.npz
+	$(PY) -m training.calibrate --features $(REALMESH_DATA)/confidence_fp32.npz \
+		--measure $(MODEL:.onnx=.confidence.json) --plot $(REALMESH_REPORTS)/confidence.png \
+		> $(REALMESH_REPORTS)/confidence.json
 
 ## make bench: the benchmark suite; writes BENCHMARKS.md (and bench_out/benchmarks.json). With the training
 ## data present (make data) it also measures the shipped model's FP32 vs INT8 accuracy.

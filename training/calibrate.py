@@ -293,7 +293,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m training.calibrate", description=__doc__.split("\n\n")[0])
     parser.add_argument("--features", required=True, type=Path,
                         help=".npz with features, feature_names, errors (rad), split; optional error_vectors, group")
-    parser.add_argument("--out", required=True, type=Path, help="model JSON to write (e.g. model_confidence.json)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="model JSON to write (e.g. model_confidence.json); needed unless --measure")
+    parser.add_argument("--measure", type=Path, default=None,
+                        help="measure this fitted model JSON on the .npz's held-out objects instead of fitting "
+                             "(e.g. on a split the fit never saw)")
     parser.add_argument("--plot", type=Path, default=None,
                         help="reliability diagram PNG to write (plus <stem>_<group>.png per group)")
     parser.add_argument("--l2", type=float, default=1e-3, help="L2 weight of the logistic regression (default 1e-3)")
@@ -304,17 +308,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.out is None and args.measure is None:
+        parser.error("give --out (fit and write a model) or --measure MODEL.json (measure a fitted one)")
     try:
         data = load_calibration_data(args.features)
-        model = fit_confidence_model(data, args.l2, not args.no_isotonic, args.covariance_bins,
-                                     math.radians(args.max_error_deg))
+        model = ConfidenceModel.load(args.measure) if args.measure is not None else fit_confidence_model(
+            data, args.l2, not args.no_isotonic, args.covariance_bins, math.radians(args.max_error_deg))
     except (OSError, ValueError) as error:
         print(f"calibrate: {error}", file=sys.stderr)
         return 2
     report, probabilities, held = evaluate_model(model, data)
-    model = ConfidenceModel(**{**model.__dict__, "info": {**model.info, "metrics": report}})
-    model.save(args.out)
+    if args.measure is None:
+        model = ConfidenceModel(**{**model.__dict__, "info": {**model.info, "metrics": report}})
+        model.save(args.out)
     if args.plot is not None:
         from training.confidence_report import plot_groups
 

@@ -143,3 +143,19 @@ def test_cli_rejects_other_feature_names(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         cal.main(["--help"])
     assert exit_info.value.code == 0
+
+
+def test_cli_measures_a_fitted_model_without_refitting(tmp_path, capsys):
+    synthetic_npz(tmp_path / "fit.npz", n=3000)
+    out = tmp_path / "model.json"
+    assert cal.main(["--features", str(tmp_path / "fit.npz"), "--out", str(out)]) == 0
+    fitted = json.loads(capsys.readouterr().out)
+    before = out.read_bytes()
+    # the same objects measured with the saved model give the fit's own figures, and the file is left alone
+    assert cal.main(["--features", str(tmp_path / "fit.npz"), "--measure", str(out)]) == 0
+    measured = json.loads(capsys.readouterr().out)
+    assert measured["all"]["auroc"] == pytest.approx(fitted["all"]["auroc"])
+    assert measured["all"]["ece"] == pytest.approx(fitted["all"]["ece"])
+    assert out.read_bytes() == before
+    with pytest.raises(SystemExit):
+        cal.main(["--features", str(tmp_path / "fit.npz")])  # neither --out nor --measure
