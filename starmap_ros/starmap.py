@@ -49,13 +49,17 @@ class StarMap:
     @classmethod
     def from_runner(cls, runner: ModelRunner, config: DecodeConfig | None = None,
                     class_names: dict[str, str] | None = None, refine: RefineConfig | None = None,
-                    confidence_model: ConfidenceModel | None = None) -> StarMap:
-        """A facade over any runner with ``spec`` and ``run`` (a PyTorch model in evaluation, a test double)."""
+                    confidence_model: ConfidenceModel | None = None, templates=None,
+                    refiner: FrameRefiner | None = None) -> StarMap:
+        """A facade over any runner with ``spec`` and ``run`` (an ONNX session the bag tools opened with the node's
+        settings, a PyTorch model in evaluation, a test double). ``templates``: keypoint templates other than the
+        model's (the evaluation's data); ``refiner``: a ready FrameRefiner (the node's, from its parameters)
+        instead of one built from ``refine`` and ``confidence_model``."""
         self = cls.__new__(cls)
-        self.model_path = None
+        self.model_path = getattr(runner, "path", None)
         self.session = runner
-        self.pipeline = StarMapPipeline(runner, config, class_names)
-        self.refiner = FrameRefiner(confidence_model, refine)
+        self.pipeline = StarMapPipeline(runner, config, class_names, templates=templates)
+        self.refiner = refiner if refiner is not None else FrameRefiner(confidence_model, refine)
         return self
 
     @property

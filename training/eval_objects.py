@@ -44,6 +44,7 @@ from starmap_ros.core.viewpoint import METHODS
 from starmap_ros.runtime.model_spec import ModelSpec
 from starmap_ros.runtime.pipeline import DecodeConfig, ModelRunner, StarMapPipeline
 from starmap_ros.runtime.results import REJECTED_PREFIX, ObjectResult, PreparedCrops
+from starmap_ros.starmap import StarMap
 from training.channel_errors import channel_samples
 from training.dataset import crop_labels, load_rgb
 from training.records import SampleRecord
@@ -109,7 +110,7 @@ def evaluation_pipeline(runner: ModelRunner, templates: dict[str, Template], con
                         ) -> StarMapPipeline:
     """The node's pipeline over ``runner`` (flip-tested when asked) with the data's templates for the ids."""
     model = FlipTestRunner(runner) if config.flip_test else runner
-    return StarMapPipeline(model, config.decode_config(), templates=templates)
+    return StarMap.from_runner(model, config.decode_config(), templates=templates).pipeline
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,9 @@
 """``starmap-bag run``: the node's pipeline over a bag, offline, deterministic and at full speed.
 
-Reads the image and detection topics (``frames``), runs ``StarMapPipeline`` with the node's parameters, then
-the node's ``FrameRefiner`` (``ros.parameters.frame_refiner``, the same code path and parameters: confidence
-model, ``temporal_filter``, ``min_confidence``, tracks by image stamp), and writes the folder OUT atomically
+Reads the image and detection topics (``frames``), runs the ``StarMap`` facade over the node's session: the
+node's pipeline with the node's parameters, then the node's ``FrameRefiner`` (``ros.parameters.frame_refiner``,
+the same code path and parameters: confidence model, ``temporal_filter``, ``min_confidence``, tracks by image
+stamp), and writes the folder OUT atomically
 (built in ``OUT.partial``, renamed when complete):
 - ``OUT/bag/``: a rosbag2 bag (mcap or sqlite3) with the node's outputs on the node's topics and types,
   ``/starmap_node/detections`` (vision_msgs/Detection3DArray, built with the bag typestore's rosbags types),
@@ -40,8 +41,8 @@ from starmap_ros.bag.writer import BagWriter, atomic_directory
 from starmap_ros.core.geometry import quaternion_from_matrix
 from starmap_ros.ros.parameters import frame_refiner
 from starmap_ros.runtime.package_files import resolve_model_path
-from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.runtime.session import ModelLoadError, StarMapSession
+from starmap_ros.starmap import StarMap
 
 NODE_NAME = "starmap_node"
 DETECTIONS_TYPE = "vision_msgs/msg/Detection3DArray"
@@ -191,15 +192,14 @@ class _Stats:
         }
 
 
-def _process_frames(reader, inputs, settings, pipeline, refiner, options, writer, results, accounting,
+def _process_frames(reader, inputs, settings, starmap: StarMap, options, writer, results, accounting,
                     stats) -> None:
     config = settings.decode_config()
     for frame in iter_frames(reader, inputs, settings, accounting, options.allow_truncated, options.progress,
                              options.live_sync):
         empty = frame.boxes is not None and len(frame.boxes) == 0
         try:
-            result = pipeline.process(frame.image, frame.boxes, config, intrinsics=frame.intrinsics)
-            result = refiner.refine(result, frame.boxes, frame.stamp_ns)
+            result = starmap(frame.image, frame.boxes, config, intrinsics=frame.intrinsics, stamp_ns=frame.stamp_ns)
         except Exception as error:  # a frame the pipeline cannot handle is counted, never fatal
             accounting.skip(f"decode_error:{type(error).__name__}", f"image {frame.index}: {error}")
             continue
@@ -231,8 +231,8 @@ def run_bag(bag, out, params=None, options: RunOptions | None = None) -> dict:
         inputs = choose_inputs(reader, settings, options.image_topic, options.detections_topic,
                                options.camera_info_topic)
         session = open_session(settings, options)
-        pipeline = StarMapPipeline(session, settings.decode_config(), settings.class_name_map)
-        refiner = open_refiner(settings, session)
+        starmap = StarMap.from_runner(session, settings.decode_config(), settings.class_name_map,
+                                      refiner=open_refiner(settings, session))
         accounting, stats = FrameAccounting(), _Stats()
         start = time.perf_counter()
         with atomic_directory(out, overwrite=options.overwrite) as partial:
@@ -240,12 +240,11 @@ def run_bag(bag, out, params=None, options: RunOptions | None = None) -> dict:
                     (partial / "results.jsonl").open("w", encoding="utf-8") as results:
                 for topic, msgtype in output_topics(options.node_name).items():
                     writer.add_topic(topic, msgtype)
-                _process_frames(reader, inputs, settings, pipeline, refiner, options, writer, results,
-                                accounting, stats)
+                _process_frames(reader, inputs, settings, starmap, options, writer, results, accounting, stats)
             wall_s = time.perf_counter() - start
             summary = _summary(bag, reader, inputs, settings, session, options, accounting, stats, wall_s,
                                writer.counts)
-            summary["refine"] = refine_summary(refiner, stats)
+            summary["refine"] = refine_summary(starmap.refiner, stats)
             (partial / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
 

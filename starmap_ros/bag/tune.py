@@ -34,7 +34,7 @@ from starmap_ros.core.boxes import Boxes
 from starmap_ros.core.crop import CropTransform
 from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.perspective import PerspectiveCropTransform
-from starmap_ros.runtime.pipeline import StarMapPipeline
+from starmap_ros.starmap import StarMap
 
 TUNABLE = {"peak_threshold": float, "keypoint_id_max_distance": float, "min_keypoints": int, "max_peaks": int}
 MAX_COMBINATIONS = 5000
@@ -258,7 +258,7 @@ def tune_bag(bag, gt_bag, param_specs: list[str], metric: str, out, params=None,
     if plots:
         report.pyplot()
     session = open_session(settings, options)
-    pipeline = StarMapPipeline(session, base, settings.class_name_map)
+    pipeline = StarMap.from_runner(session, base, settings.class_name_map).pipeline  # re-decodes cached outputs
     gt_topics = gt_topics or {}
     ground_truth, used = ev.load_ground_truth(gt_bag, class_names=settings.class_name_map, **gt_topics)
     start = time.perf_counter()
