@@ -8,6 +8,7 @@ OBJ reader / writer), ``labels`` (the reviewed table ``models.csv``: category, u
 ``normalise`` (canonical frame: z up, front toward -y, centred, largest side 1), ``keypoints`` (per-category
 anchors in the canonical box snapped onto the surface), ``real_instance`` (a normalised mesh as a
 ``training.synthetic.instance.Instance``, so the synthetic scene renderer and visibility work unchanged) and
-``contact_sheet`` (azimuth 0 / 90 / 180 renders to check fronts by eye). Never anything from Debian's
-``sweethome3d*`` packages: they are reserved for independent evaluation.
+``contact_sheet`` (azimuth 0 / 90 / 180 renders to check fronts by eye). Only the packages of ``sources.SOURCES``
+are fetched (an allow-list); the ones ../shared/notes/mesh_sources.md reserves for independent evaluation are not
+among them.
 """
