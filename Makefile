@@ -53,6 +53,25 @@ train: data
 	$(PY) -m training.train --data $(DATA) --out $(RUN) --preset cpu_small --init-from $(BASE_RUN)/last.pt \
 		--start-stage 3 --time-budget-minutes 100 --stage-fractions 0,0,1 --batch-size 16 --workers 2 --threads 2 \
 		--lr-drop-at 0.75 --seed 1 --no-progress
+## make campaign-data / campaign-train: issue 15's campaign (pretrained Lite0 encoder on procedural objects plus
+## views of the table's train meshes, symmetry folded). campaign-data needs data/meshes (make meshes);
+## --real-sources pins the three sources the first run's data came from (its manifest's real_models digest
+## 5482b5281ce5), before FlightGear joined the table. CAMPAIGN_MINUTES is the first run's wall-clock budget.
+CAMPAIGN_DATA := data/synthetic/campaign
+CAMPAIGN_RUN ?= runs/lite0_c1
+CAMPAIGN_MINUTES ?= 125
+CAMPAIGN_FLAGS := --preset lite0_128 --batch-size 16 --workers 1 --threads 2 --optimizer adamw --lr 1e-3 \
+	--warmup-steps 300 --schedule cosine --fold-symmetry --canview-weight 3 --channels-last --image-cache memmap \
+	--val-samples 300 --val-every 800 --no-progress
+.PHONY: campaign-data campaign-train
+campaign-data: venv
+	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_DATA) --train 20000 --val 500 --test 1000 --novel 1000 \
+		--size 256 --seed 0 --workers 2 --real-meshes data/meshes --real-split train --real-views 40 \
+		--real-val-views 2 --real-sources torcs,redeclipse,morse --quiet
+	$(PY) -m training.cache_memmap --data $(CAMPAIGN_DATA) --splits train val
+campaign-train: campaign-data
+	$(PY) -m training.train --data $(CAMPAIGN_DATA) --out $(CAMPAIGN_RUN) $(CAMPAIGN_FLAGS) \
+		--time-budget-minutes $(CAMPAIGN_MINUTES) --stage-fractions 0.1,0.2,0.7 --seed 0
 model: venv
 	$(PY) -m training.export --checkpoint $(RUN)/last.pt --out $(MODEL)
 	$(PY) -m training.quantize --model $(MODEL) --data $(DATA) --out $(MODEL:.onnx=_int8.onnx)
@@ -123,6 +142,14 @@ confidence: venv
 filter-eval: venv
 	$(PY) -m training.filter_eval --out reports/filter --kinds orbit turn --seeds 10 11 12 13 14 15 --frames 40
 
+## make filter-bags: the temporal filter on two demo bags (orbit: camera around 3 still objects; turn: still camera,
+## one object turning 90 deg), seed 10, 40 frames at 10 Hz, 320x240, each through starmap-bag run (temporal_filter
+## none and so3, use_camera_info true) and starmap-bag eval; table in reports/filter_bags/filter_bags.md.
+.PHONY: filter-bags
+filter-bags: venv vision-msgs
+	$(PY) -m training.filter_bags --out reports/filter_bags --work data/filter_bags --seed 10 --frames 40 \
+		--rate 10 --width 320 --height 240 --threads 1
+
 ## make ablation: issue 13's training levers at equal wall-clock budget (training/ablation.sh; docs/ablation.md).
 ## ABLATION_MINUTES per run (default 5), ABLATION_RUNS to pick runs (default: all of the script's list).
 ABLATION_MINUTES ?= 5
@@ -131,11 +158,12 @@ ABLATION_RUNS ?=
 ablation: venv
 	MINUTES=$(ABLATION_MINUTES) PY=$(PY) bash training/ablation.sh $(ABLATION_RUNS)
 
-## make meshes: real registry meshes (issue 15): apt-get download torcs-data, redeclipse-data (nieb, CC0) and
-## morse-simulator-data (no install), extract only the needed files, convert with assimp (installs assimp-utils
-## when missing), normalise to the canonical frame from training/meshes/models.csv, snap keypoints; writes
-## data/meshes/ (obj/, models.jsonl) and the contact sheets docs/meshes_<source>.png. Needs root (or sudo) for apt.
-MESH_SOURCES ?= torcs,redeclipse,morse
+## make meshes: real registry meshes (issue 15): apt-get download torcs-data, redeclipse-data (nieb, CC0),
+## morse-simulator-data and flightgear-data-ai (30 aircraft; no install), extract only the needed files, convert
+## with assimp (installs assimp-utils when missing), normalise to the canonical frame from
+## training/meshes/models.csv, snap keypoints; writes data/meshes/ (obj/, models.jsonl, every source's entries
+## kept) and the contact sheets docs/meshes_<source>.png. Needs root (or sudo) for apt.
+MESH_SOURCES ?= torcs,redeclipse,morse,flightgear_ai
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .PHONY: meshes
 meshes: venv

@@ -1,12 +1,16 @@
 """A demo rosbag2 bag: synthetic objects on the floor, filmed by a camera that moves on an arc around them.
 
     python -m training.demo_bag --out data/demo/demo_bag --storage mcap --seconds 5 --rate 10 --seed 0
+    python -m training.demo_bag --out data/demo/turn_bag --motion turn --turn-deg 90 --objects 1
 
 Scene: ``--objects`` procedural instances (``training.synthetic``) of distinct seen categories stand on a
 ground plane (world frame: z up) in a row, each turned about z at random, in front of a procedural
-background; the camera circles them at a fixed height, looking at the row's centre, through ``--arc-deg``
-degrees over the bag. Rendering and annotations come from ``training.synthetic.scene.render_scene`` (no
-torch), so the ground truth is exact.
+background. Motion (``--motion``): ``orbit`` (default): the objects stand still and the camera circles them at
+a fixed height, looking at the row's centre, through ``--arc-deg`` degrees over the bag; ``turn``: the camera
+stands still (at the orbit's middle) and the first object turns about the world up axis through its centre by
+``--turn-deg`` degrees over the bag, evenly (the same turn as ``training.sequences``' turn sequences, which
+render through ``render_frames`` here). Rendering and annotations come from
+``training.synthetic.scene.render_scene`` (no torch), so the ground truth is exact.
 
 Topics (all with the image's header: stamp = frame time, frame_id ``camera_optical_frame``):
 - ``/camera/image_raw`` sensor_msgs/Image rgb8 (``--width`` x ``--height``, default 320 x 240);
@@ -25,6 +29,8 @@ Objects whose silhouette is smaller than ``MIN_BOX_PX`` are not detected (and ha
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,13 +46,16 @@ FRAME_ID = "camera_optical_frame"
 TOPICS = {"image": "/camera/image_raw", "camera_info": "/camera/camera_info", "detections": "/detections",
           "box_table": "/detections_table", "gt_poses": "/gt/poses", "gt_keypoints": "/gt/keypoints"}
 DEMO_CATEGORIES = ("chair", "car", "sofa", "diningtable", "tvmonitor", "bottle", "bus", "bicycle")
+MOTIONS = ("orbit", "turn")
 
 
 @dataclass(frozen=True)
 class DemoConfig:
     """seconds x rate frames of width x height px; objects in a row spaced ``spacing`` object sizes apart;
     camera at ``radius`` and ``height`` (object sizes: each object's largest side is 1), horizontal field of
-    view ``fov_deg``, sweeping ``arc_deg``; image noise sigma ``noise`` (grey levels)."""
+    view ``fov_deg``; motion ``orbit`` (the camera sweeps ``arc_deg`` degrees) or ``turn`` (still camera, the
+    first object turns by ``turn_deg`` degrees about the world up axis); image noise sigma ``noise`` (grey
+    levels)."""
 
     seconds: float = 5.0
     rate: float = 10.0
@@ -61,6 +70,8 @@ class DemoConfig:
     noise: float = 2.0
     seed: int = 0
     detections: str = "vision_msgs"
+    motion: str = "orbit"
+    turn_deg: float = 90.0
 
     def __post_init__(self) -> None:
         if not (self.seconds > 0 and self.rate > 0 and self.width >= 32 and self.height >= 32):
@@ -69,6 +80,10 @@ class DemoConfig:
             raise ValueError(f"--objects must be 1-{len(DEMO_CATEGORIES)}")
         if self.detections not in ("vision_msgs", "box_table", "both"):
             raise ValueError("--detections must be vision_msgs, box_table or both")
+        if self.motion not in MOTIONS:
+            raise ValueError(f"--motion must be one of {MOTIONS}, got {self.motion!r}")
+        if not (np.isfinite(self.arc_deg) and np.isfinite(self.turn_deg)):
+            raise ValueError("--arc-deg and --turn-deg must be finite")
 
     @property
     def frames(self) -> int:
@@ -104,12 +119,24 @@ def build_scene(config: DemoConfig):
 
 def camera_pose(config: DemoConfig, index: int, centre_azimuth: float) -> tuple[np.ndarray, np.ndarray]:
     """(world -> view rotation, camera position) of frame ``index`` on the arc around ``centre_azimuth``
-    (radians, measured from -y toward +x: 0 looks at the objects' fronts if they were not turned)."""
+    (radians, measured from -y toward +x: 0 looks at the objects' fronts if they were not turned); the turn
+    motion keeps the camera at ``centre_azimuth``."""
     t = index / max(config.frames - 1, 1)
-    azimuth = centre_azimuth + np.deg2rad(config.arc_deg) * (t - 0.5)
+    sweep = np.deg2rad(config.arc_deg) if config.motion == "orbit" else 0.0
+    azimuth = centre_azimuth + sweep * (t - 0.5)
     position = np.array([config.radius * np.sin(azimuth), -config.radius * np.cos(azimuth),
                          config.camera_height])
     return world_to_view(position, [0.0, 0.0, 0.35]), position
+
+
+def scene_at(config: DemoConfig, placed, index: int):
+    """The objects of frame ``index`` (as ``build_scene`` places them): for the turn motion, the first one turned
+    about the world z axis (through its centre) by index / (frames - 1) of ``turn_deg``; else ``placed``."""
+    if config.motion != "turn":
+        return placed
+    instance, rotation, position = placed[0]
+    turn = np.deg2rad(config.turn_deg) * index / max(config.frames - 1, 1)
+    return [(instance, rot_z(turn) @ rotation, position), *placed[1:]]
 
 
 def render_frame(config: DemoConfig, placed, rotation_wv, position, background, renderer):
@@ -126,6 +153,51 @@ def render_frame(config: DemoConfig, placed, rotation_wv, position, background, 
     kept = [i for i, r in enumerate(records)
             if r.extra["visible_pixels"] > 0 and max(r.box[2] - r.box[0], r.box[3] - r.box[1]) >= MIN_BOX_PX]
     return image, records, kept, camera, [o.rotation for o in objects]
+
+
+@dataclass(frozen=True)
+class RenderedFrame:
+    """One frame of ``render_frames``: its index, stamp (ns), the noisy RGB image (H, W, 3) uint8, the scene
+    records (``render_scene``'s, one per object in scene order), kept: the indices of the detected objects, the
+    pinhole camera, rotations: per object canonical -> view frame (3, 3) (view frame: x right, y up, z toward
+    the camera), and the camera's world -> view rotation (3, 3)."""
+
+    index: int
+    stamp_ns: int
+    image: np.ndarray
+    records: list
+    kept: list
+    camera: object
+    rotations: list
+    camera_rotation: np.ndarray
+
+
+def render_frames(config: DemoConfig, placed) -> Iterator[RenderedFrame]:
+    """Render every frame of the bag (``build_scene``'s ``placed``) with its motion, background and noise.
+
+    The draw order (background, then the camera's centre azimuth from seed + 1; the noise from seed + 2) is the
+    demo bag's, so a bag and ``training.sequences`` render the same frames for the same settings. The renderer
+    is closed when the generator ends or is closed (use ``contextlib.closing``).
+    """
+    from training.synthetic.renderer import Renderer
+    from training.synthetic.textures import random_background, texture_pool
+
+    rng = np.random.default_rng(config.seed + 1)
+    background = random_background(rng, config.height, config.width)
+    centre_azimuth = float(rng.uniform(-0.4, 0.4))
+    noise_rng = np.random.default_rng(config.seed + 2)
+    period_ns = int(round(1e9 / config.rate))
+    renderer = Renderer(texture_pool())
+    try:
+        for index in range(config.frames):
+            rotation_wv, position = camera_pose(config, index, centre_azimuth)
+            image, records, kept, camera, rotations = render_frame(
+                config, scene_at(config, placed, index), rotation_wv, position, background, renderer)
+            noisy = image.astype(np.float32) + noise_rng.normal(0.0, config.noise, image.shape)
+            yield RenderedFrame(index, START_NS + index * period_ns, np.clip(noisy + 0.5, 0, 255).astype(np.uint8),
+                                records, kept, camera, rotations, rotation_wv)
+    finally:
+        renderer.close()
 
 
 def _keypoint_rows(record) -> tuple:
@@ -153,13 +225,13 @@ def _declare(writer, config: DemoConfig) -> None:
     writer.add_topic(TOPICS["gt_keypoints"], "sensor_msgs/msg/PointCloud2")
 
 
-def _write_frame(writer, typestore, config, stamp, rendered, categories) -> None:
-    image, records, kept, camera, rotations = rendered
+def _write_frame(writer, typestore, config, frame: RenderedFrame, categories) -> None:
+    records, kept, stamp = frame.records, frame.kept, frame.stamp_ns
     ts = typestore
     hdr = messages.header(ts, stamp, FRAME_ID)
     writer.write(TOPICS["camera_info"], stamp, messages.camera_info(ts, hdr, config.width, config.height,
-                                                                    camera.intrinsics()))
-    writer.write(TOPICS["image"], stamp, messages.image(ts, image, hdr))
+                                                                    frame.camera.intrinsics()))
+    writer.write(TOPICS["image"], stamp, messages.image(ts, frame.image, hdr))
     boxes = np.array([records[i].box for i in kept], dtype=np.float64).reshape(-1, 4)
     names = [records[i].category for i in kept]
     if config.detections in ("vision_msgs", "both"):
@@ -167,7 +239,7 @@ def _write_frame(writer, typestore, config, stamp, rendered, categories) -> None
     if config.detections in ("box_table", "both"):
         writer.write(TOPICS["box_table"], stamp,
                      messages.box_table(ts, hdr, boxes, [categories.index(n) for n in names]))
-    quats = [quaternion_from_matrix(view_to_optical(rotations[i])) for i in kept]
+    quats = [quaternion_from_matrix(view_to_optical(frame.rotations[i])) for i in kept]
     positions = [np.diag([1.0, -1.0, -1.0]) @ np.asarray(records[i].extra["translation"]) for i in kept]
     writer.write(TOPICS["gt_poses"], stamp, messages.pose_array(ts, hdr, quats, positions))
     writer.write(TOPICS["gt_keypoints"], stamp,
@@ -177,40 +249,26 @@ def _write_frame(writer, typestore, config, stamp, rendered, categories) -> None
 def write_demo_bag(out, storage: str = "mcap", config: DemoConfig | None = None, overwrite: bool = False,
                    progress: bool = True) -> dict:
     """Render and write the demo bag to ``out`` (atomically); returns a summary (frames, objects, classes)."""
-    from training.synthetic.renderer import Renderer
-    from training.synthetic.textures import random_background, texture_pool
-
     config = config or DemoConfig()
     placed, categories = build_scene(config)
-    rng = np.random.default_rng(config.seed + 1)
-    background = random_background(rng, config.height, config.width)
-    renderer = Renderer(texture_pool())
     typestore = bag_typestore()
-    period_ns = int(round(1e9 / config.rate))
     detected = 0
     bar = _bar(config.frames, progress)
     try:
-        with BagWriter(out, typestore, storage, overwrite=overwrite) as writer:
+        with BagWriter(out, typestore, storage, overwrite=overwrite) as writer, \
+                closing(render_frames(config, placed)) as frames:
             _declare(writer, config)
             writer.set_custom_data("class_names", ",".join(categories))
-            noise_rng = np.random.default_rng(config.seed + 2)
-            centre_azimuth = float(rng.uniform(-0.4, 0.4))
-            for index in range(config.frames):
-                rotation_wv, position = camera_pose(config, index, centre_azimuth)
-                image, *rest = render_frame(config, placed, rotation_wv, position, background, renderer)
-                noisy = image.astype(np.float32) + noise_rng.normal(0.0, config.noise, image.shape)
-                image = np.clip(noisy + 0.5, 0, 255).astype(np.uint8)
-                stamp = START_NS + index * period_ns
-                _write_frame(writer, typestore, config, stamp, (image, *rest), categories)
-                detected += len(rest[1])
+            for frame in frames:
+                _write_frame(writer, typestore, config, frame, categories)
+                detected += len(frame.kept)
                 if bar is not None:
                     bar.update(1)
     finally:
-        renderer.close()
         if bar is not None:
             bar.close()
     return {"out": str(out), "storage": storage, "frames": config.frames, "objects": detected,
-            "categories": categories, "class_names": ",".join(categories)}
+            "categories": categories, "class_names": ",".join(categories), "motion": config.motion}
 
 
 def _bar(total: int, enabled: bool):
@@ -232,6 +290,13 @@ def main(argv=None) -> int:
     parser.add_argument("--width", type=int, default=320, help="image width in pixels")
     parser.add_argument("--height", type=int, default=240, help="image height in pixels")
     parser.add_argument("--objects", type=int, default=3, help="objects in the scene (distinct categories)")
+    parser.add_argument("--motion", choices=MOTIONS, default="orbit",
+                        help="orbit: still objects, the camera sweeps --arc-deg around them; turn: still camera, "
+                             "the first object turns by --turn-deg about the world up axis")
+    parser.add_argument("--arc-deg", type=float, default=DemoConfig.arc_deg,
+                        help="orbit: the camera's sweep over the bag in degrees")
+    parser.add_argument("--turn-deg", type=float, default=DemoConfig.turn_deg,
+                        help="turn: the first object's turn over the bag in degrees")
     parser.add_argument("--detections", choices=("vision_msgs", "box_table", "both"), default="vision_msgs",
                         help="detection topics to write: /detections (vision_msgs), /detections_table (box "
                              "table PointCloud2) or both")
@@ -240,11 +305,13 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         config = DemoConfig(seconds=args.seconds, rate=args.rate, width=args.width, height=args.height,
-                            objects=args.objects, seed=args.seed, detections=args.detections)
+                            objects=args.objects, arc_deg=args.arc_deg, seed=args.seed, detections=args.detections,
+                            motion=args.motion, turn_deg=args.turn_deg)
         summary = write_demo_bag(args.out, args.storage, config, args.overwrite, not args.quiet)
     except ValueError as error:
         parser.error(str(error))
-    print(f"wrote {summary['out']} ({summary['storage']}): {summary['frames']} frames, {summary['objects']} "
+    print(f"wrote {summary['out']} ({summary['storage']}, {summary['motion']}): {summary['frames']} frames, "
+          f"{summary['objects']} "
           f"detections; categories {summary['categories']} (box-table class ids: class_names "
           f"\"{summary['class_names']}\")")
     return 0

@@ -7,6 +7,10 @@ supervised channels. Along the way it validates every ``val_every`` steps and at
 learning rate late in the last stage. A non-finite loss stops the run (``training.step.NonFiniteLossError``).
 ``training.train`` builds everything a ``TrainingRun`` holds.
 
+What is optimised and validated is the run's (``TrainingRun.step_fn`` and ``validate_fn``): StarMap's
+``training.step.train_step`` and ``starmap_validation`` by default; the viewpoint-classifier baseline
+(``training.train_classifier``) passes its own, with the same signatures, and runs the last stage only.
+
 Batches are dicts from ``training.dataset.StarMapDataset``: image (N, 3, S, S) normalised, target and mask
 (N, 5, G, G), rotation (N, 3, 3) canonical -> view frame, index (N,). Under DistributedDataParallel every rank
 runs the same loop; only rank 0 validates and writes files, and stage changes follow rank 0's clock.
@@ -30,7 +34,7 @@ from training.checkpoint import make_checkpoint, save_checkpoint, unwrap
 from training.distributed import Distributed, broadcast_from_main
 from training.losses import TERM_NAMES, LossConfig, new_channels, starmap_loss, zero_output_channels
 from training.recipe import lr_factor
-from training.run_log import VAL_LOG_COLUMNS, CsvLog
+from training.run_log import CsvLog
 from training.step import Precision, Progress, to_device, train_step
 from training.val_errors import batch_error_pairs, batch_rotation_errors  # noqa: F401  (this module's API)
 
@@ -44,14 +48,14 @@ class _IntervalMeter:
         self.reset()
 
     def reset(self) -> None:
-        self.sums = dict.fromkeys(TERM_NAMES, 0.0)
+        self.sums: dict[str, float] = {}  # the step's terms, in its order (TERM_NAMES for StarMap)
         self.steps = 0
         self.images = 0
         self.start = time.perf_counter()
 
     def add(self, terms: dict[str, float], images: int) -> None:
-        for name in TERM_NAMES:
-            self.sums[name] += terms[name]
+        for name, value in terms.items():
+            self.sums[name] = self.sums.get(name, 0.0) + value
         self.steps += 1
         self.images += images
 
@@ -73,11 +77,13 @@ def train_one_epoch(
     log: CsvLog | None = None,
     log_every: int = 20,
     show_progress: bool = True,
+    step_fn: Callable[..., dict[str, float]] = train_step,
 ) -> bool:
     """Train on ``loader`` at ``progress.stage`` until it is exhausted or ``should_stop`` says so.
 
     ``progress`` is updated in place after every step; ``after_step`` (validation, checkpoints) runs after
-    each step. Returns True when ``should_stop`` ended the epoch early.
+    each step. ``step_fn`` is one optimiser step with ``training.step.train_step``'s signature, returning the
+    loss terms as floats. Returns True when ``should_stop`` ended the epoch early.
     """
     model.train()
     meter = _IntervalMeter()
@@ -86,7 +92,7 @@ def train_one_epoch(
     last = time.perf_counter()
     for batch in bar:
         batch = to_device(batch, precision.device)
-        terms = train_step(model, batch, optimizer, progress.stage, loss_config, precision, progress)
+        terms = step_fn(model, batch, optimizer, progress.stage, loss_config, precision, progress)
         now = time.perf_counter()
         progress.advance(now - last)
         last = now
@@ -151,6 +157,15 @@ def evaluate_loss(
     return result
 
 
+def starmap_validation(model: nn.Module, loader: Iterable[dict[str, Any]], stage: int, loss_config: LossConfig,
+                       precision: Precision) -> dict[str, float]:
+    """A StarMap run's validation figures: the loss terms prefixed ``val_`` and ``evaluate_loss``'s viewpoint
+    figures at the paper's peak threshold 0.05."""
+    figures = evaluate_loss(model, loader, stage, loss_config, precision, viewpoint_threshold=0.05)
+    losses = {k: figures.pop(k) for k in TERM_NAMES}
+    return {**{f"val_{k}": v for k, v in losses.items()}, **figures}
+
+
 class StageBudget:
     """Each stage's length in steps or in seconds; ``fraction`` tells how much of the current one is used."""
 
@@ -212,6 +227,9 @@ class TrainingRun:
     val_log: CsvLog | None = None
     progress: Progress = field(default_factory=Progress)
     metrics: dict[str, Any] = field(default_factory=dict)
+    # One optimiser step and the validation figures (model, loader, stage, loss_config, precision) -> dict.
+    step_fn: Callable[..., dict[str, float]] = train_step
+    validate_fn: Callable[..., dict[str, Any]] = starmap_validation
 
 
 def set_epoch(loader, sampler, epoch: int) -> None:
@@ -246,11 +264,9 @@ class Curriculum:
         if not r.ddp.is_main or self._validated_step == r.progress.step:
             return
         self._validated_step = r.progress.step
-        figures = evaluate_loss(unwrap(r.model), r.val_loader, r.progress.stage, r.loss_config, r.precision,
-                                viewpoint_threshold=0.05)
-        losses = {k: figures.pop(k) for k in TERM_NAMES}
-        r.metrics = {**{f"val_{k}": v for k, v in losses.items()}, **figures, "step": r.progress.step}
-        row = {k: v for k, v in r.metrics.items() if k in VAL_LOG_COLUMNS}
+        figures = r.validate_fn(unwrap(r.model), r.val_loader, r.progress.stage, r.loss_config, r.precision)
+        r.metrics = {**figures, "step": r.progress.step}
+        row = {k: v for k, v in r.metrics.items() if k in r.val_log.columns}
         r.val_log.write({"step": r.progress.step, "stage": r.progress.stage, "elapsed_s": r.progress.elapsed_s,
                          **row})
 
@@ -327,7 +343,7 @@ class Curriculum:
             set_epoch(r.train_loader, r.sampler, r.progress.epoch)
             train_one_epoch(r.model, r.train_loader, r.optimizer, r.loss_config, r.progress, r.precision,
                             self.should_stop, self.after_step, r.train_log, self.settings.log_every,
-                            show_progress=r.ddp.is_main and self.settings.show_progress)
+                            show_progress=r.ddp.is_main and self.settings.show_progress, step_fn=r.step_fn)
             r.progress.epoch += 1
         self.save("last.pt")
         return {"progress": r.progress.to_dict(), "metrics": r.metrics, "wall_time_s": time.perf_counter() - start,

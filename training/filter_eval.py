@@ -9,7 +9,8 @@ beside the ONNX model when there is one), as the node and ``starmap-bag run`` do
 Figures per sequence and setting, over every (frame, object) with ground truth: MedErr (degrees; an object
 without an estimate counts as error pi), Acc@pi/6, and the frame-to-frame jitter: over consecutive frames
 where the object has an output in both, |angle(out_t, out_{t-1}) - angle(true_t, true_{t-1})| (degrees), its
-median (the issue's figure) and mean. Written to ``--out``: ``filter.md`` and ``filter.json``.
+median (the issue's figure) and mean (``core.metrics.frame_jitter``, the code ``starmap-bag eval`` uses too).
+Written to ``--out``: ``filter.md`` and ``filter.json``.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from starmap_ros.core import metrics
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.core.geometry import rotation_error
 from starmap_ros.core.so3_filter import FilterConfig
@@ -45,29 +47,24 @@ def sequence_outputs(frames: list[SequenceFrame], results, refiner: FrameRefiner
 def per_object_values(frames: list[SequenceFrame], outputs: list[dict[int, np.ndarray]]
                       ) -> tuple[list[float], list[float]]:
     """(errors, jitter) in radians: one error per (frame, object) with ground truth (pi without an output), one
-    jitter value per consecutive pair of frames where the object has an output in both."""
-    errors, jitter = [], []
-    for t, frame in enumerate(frames):
-        truth = dict(zip(frame.object_indices.tolist(), frame.rotations_optical))
-        before_truth = {} if t == 0 else dict(zip(frames[t - 1].object_indices.tolist(),
-                                                  frames[t - 1].rotations_optical))
-        for k, true in truth.items():
-            found = outputs[t].get(k)
+    jitter value (``core.metrics.frame_jitter``) per consecutive pair of frames where the object has an output
+    in both."""
+    truth = [dict(zip(frame.object_indices.tolist(), frame.rotations_optical)) for frame in frames]
+    errors = []
+    for true_of, output_of in zip(truth, outputs):
+        for k, true in true_of.items():
+            found = output_of.get(k)
             errors.append(math.pi if found is None else rotation_error(found, true))
-            before = None if t == 0 else outputs[t - 1].get(k)
-            if found is not None and before is not None and k in before_truth:
-                jitter.append(abs(rotation_error(found, before) - rotation_error(true, before_truth[k])))
-    return errors, jitter
+    return errors, metrics.frame_jitter(truth, outputs).tolist()
 
 
 def figures(errors, jitter) -> dict:
     """n, MedErr (deg), Acc@pi/6, jitter median / mean (deg) and the number of pairs, from radians."""
     err = np.asarray(errors, dtype=np.float64)
-    jit = np.degrees(np.asarray(jitter, dtype=np.float64))
+    jit = metrics.jitter_summary(jitter)
     return {"n": int(err.size), "med_err_deg": float(np.degrees(np.median(err))),
-            "acc_pi6": float(np.mean(err <= math.pi / 6)),
-            "jitter_median_deg": float(np.median(jit)) if jit.size else float("nan"),
-            "jitter_mean_deg": float(np.mean(jit)) if jit.size else float("nan"), "pairs": int(jit.size)}
+            "acc_pi6": float(np.mean(err <= math.pi / 6)), "jitter_median_deg": jit["jitter_median_deg"],
+            "jitter_mean_deg": jit["jitter_mean_deg"], "pairs": jit["jitter_pairs"]}
 
 
 def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filter_config: FilterConfig,

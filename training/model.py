@@ -14,6 +14,11 @@ pretrained EfficientNet-Lite0 encoder, ``training.encoder``):
 Every family other than the Hourglass registers its config and module classes in ``NETWORKS``; its
 ``to_dict`` carries ``"network": <name>`` so that ``config_from_dict`` finds it again. A dict without that key
 is an Hourglass config (every checkpoint and model written before the second family).
+
+One registered family breaks the output contract on purpose: ``viewpoint_classifier``
+(``training.viewpoint_classifier``), the paper's direct-viewpoint baseline, returns angle bins and offsets, not
+StarMap maps. It is registered so that checkpoints carry and rebuild it (``training.checkpoint``); it is trained
+by ``training.train_classifier``, scored by ``training.evaluate_classifier``, and never exported for the node.
 """
 
 from __future__ import annotations
@@ -27,13 +32,15 @@ from torch import nn
 from starmap_ros.runtime.model_spec import ModelSpec
 from training.encoder import Lite0Config, Lite0StarMap
 from training.hourglass import HourglassConfig, StackedHourglass
+from training.viewpoint_classifier import ClassifierConfig, ViewpointClassifier
 
 #: The config type of any network family.
-ModelConfig = HourglassConfig | Lite0Config
+ModelConfig = HourglassConfig | Lite0Config | ClassifierConfig
 #: Network family name -> (config class, module class).
 NETWORKS: dict[str, tuple[type, type[nn.Module]]] = {
     "hourglass": (HourglassConfig, StackedHourglass),
     "lite0": (Lite0Config, Lite0StarMap),
+    "viewpoint_classifier": (ClassifierConfig, ViewpointClassifier),
 }
 DEFAULT_NETWORK = "hourglass"
 

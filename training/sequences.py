@@ -1,9 +1,10 @@
 """Rendered image sequences with exact ground truth for the temporal filter (issue 17, point 5).
 
-Two kinds, both built from the demo bag's scene (``training.demo_bag``: procedural objects on a ground plane,
-a pinhole camera looking at them, a procedural background, image noise):
+Two kinds, the demo bag's two motions (``training.demo_bag``: procedural objects on a ground plane, a pinhole
+camera looking at them, a procedural background, image noise), rendered by its ``render_frames``, so a demo bag
+written with the same settings (``--motion``, seed, size, frames) holds the same images and ground truth:
 
-- ``orbit``: still objects, the camera moves on an arc of ``arc_deg`` degrees around them (the demo bag);
+- ``orbit``: still objects, the camera moves on an arc of ``arc_deg`` degrees around them;
 - ``turn``: a still camera, one object turning about the world up axis by ``turn_deg`` degrees over the
   sequence (evenly, so the true change per frame is constant).
 
@@ -15,14 +16,14 @@ object's true change between frames is ``R_t R_{t-1}^T`` in that frame. Nothing 
 
 from __future__ import annotations
 
-import math
+from contextlib import closing
 from dataclasses import dataclass
 
 import numpy as np
 
-from training.demo_bag import START_NS, DemoConfig, build_scene, camera_pose, render_frame
+from training.demo_bag import MOTIONS, DemoConfig, build_scene, render_frames
 
-SEQUENCE_KINDS = ("orbit", "turn")
+SEQUENCE_KINDS = MOTIONS
 
 
 @dataclass(frozen=True)
@@ -49,11 +50,11 @@ class SequenceConfig:
             raise ValueError("SequenceConfig: need frames >= 2 and rate > 0 (Hz)")
 
     def demo_config(self) -> DemoConfig:
-        """The demo bag's scene settings for this sequence (the turn has a still camera)."""
-        arc = self.arc_deg if self.kind == "orbit" else 0.0
+        """The demo bag's settings for this sequence (the turn: one object, a still camera)."""
         objects = self.objects if self.kind == "orbit" else 1
         return DemoConfig(seconds=self.frames / self.rate, rate=self.rate, width=self.width, height=self.height,
-                          objects=objects, arc_deg=arc, noise=self.noise, seed=self.seed)
+                          objects=objects, arc_deg=self.arc_deg, noise=self.noise, seed=self.seed, motion=self.kind,
+                          turn_deg=self.turn_deg)
 
 
 @dataclass(frozen=True)
@@ -72,44 +73,18 @@ class SequenceFrame:
     intrinsics: np.ndarray
 
 
-def _turned(placed, kind: str, t: float, turn: float):
-    """The scene objects at time fraction t in [0, 1]: the first one turned by t * turn (radians) about z."""
-    if kind != "turn":
-        return placed
-    from starmap_ros.core.geometry import rot_z
-
-    instance, rotation, position = placed[0]
-    return [(instance, rot_z(t * turn) @ rotation, position), *placed[1:]]
-
-
 def render_sequence(config: SequenceConfig) -> list[SequenceFrame]:
     """Render every frame of the sequence (pybullet, a few frames per second on a CPU core)."""
     from starmap_ros.core.geometry import view_to_optical
-    from training.synthetic.renderer import Renderer
-    from training.synthetic.textures import random_background, texture_pool
 
     demo = config.demo_config()
     placed, _ = build_scene(demo)
-    rng = np.random.default_rng(demo.seed + 1)  # the demo bag's draw order: background, then camera centre
-    background = random_background(rng, demo.height, demo.width)
-    centre_azimuth = float(rng.uniform(-0.4, 0.4))
-    noise_rng = np.random.default_rng(demo.seed + 2)
-    period_ns = int(round(1e9 / config.rate))
-    renderer = Renderer(texture_pool())
     frames = []
-    try:
-        for index in range(config.frames):
-            rotation_wv, position = camera_pose(demo, index, centre_azimuth)
-            scene = _turned(placed, config.kind, index / (config.frames - 1), math.radians(config.turn_deg))
-            image, records, kept, camera, rotations = render_frame(demo, scene, rotation_wv, position, background,
-                                                              renderer)
-            noisy = image.astype(np.float32) + noise_rng.normal(0.0, demo.noise, image.shape)
+    with closing(render_frames(demo, placed)) as rendered:
+        for f in rendered:
             frames.append(SequenceFrame(
-                START_NS + index * period_ns, np.clip(noisy + 0.5, 0, 255).astype(np.uint8),
-                np.array([records[i].box for i in kept], dtype=np.float64).reshape(-1, 4),
-                tuple(records[i].category for i in kept), np.array(kept, dtype=np.int64),
-                np.array([view_to_optical(rotations[i]) for i in kept]).reshape(-1, 3, 3), rotation_wv,
-                camera.intrinsics()))
-    finally:
-        renderer.close()
+                f.stamp_ns, f.image, np.array([f.records[i].box for i in f.kept], dtype=np.float64).reshape(-1, 4),
+                tuple(f.records[i].category for i in f.kept), np.array(f.kept, dtype=np.int64),
+                np.array([view_to_optical(f.rotations[i]) for i in f.kept]).reshape(-1, 3, 3), f.camera_rotation,
+                f.camera.intrinsics()))
     return frames

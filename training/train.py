@@ -253,11 +253,13 @@ def train_config(args: argparse.Namespace, ddp: Distributed) -> dict[str, Any]:
     return json.loads(json.dumps(config, default=str))
 
 
-def prepare_run_dir(args: argparse.Namespace, run: TrainingRun, config: ModelConfig) -> None:
-    """Rank 0: create ``--out``, open the CSV logs (a resumed run drops rows after its step), write config.json."""
+def prepare_run_dir(args: argparse.Namespace, run: TrainingRun, config: ModelConfig,
+                    train_columns=TRAIN_LOG_COLUMNS, val_columns=VAL_LOG_COLUMNS) -> None:
+    """Rank 0: create ``--out``, open the CSV logs (a resumed run drops rows after its step), write config.json.
+    The logs' columns are StarMap's unless given (``training.train_classifier`` logs its own loss terms)."""
     os.makedirs(args.out, exist_ok=True)
-    run.train_log = CsvLog(os.path.join(args.out, "train_log.csv"), TRAIN_LOG_COLUMNS)
-    run.val_log = CsvLog(os.path.join(args.out, "val_log.csv"), VAL_LOG_COLUMNS)
+    run.train_log = CsvLog(os.path.join(args.out, "train_log.csv"), train_columns)
+    run.val_log = CsvLog(os.path.join(args.out, "val_log.csv"), val_columns)
     if args.resume:
         run.train_log.drop_rows_after(run.progress.step)
         run.val_log.drop_rows_after(run.progress.step)

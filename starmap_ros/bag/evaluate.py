@@ -14,6 +14,12 @@ Predictions and ground truth match by image stamp (nanoseconds) and detection in
 without a prediction (its frame was skipped, or the box was rejected) is a failure in every headline figure
 and is counted under ``unmatched``. Rotation errors use ``geometry.rotation_error`` (radians), metrics
 ``starmap_ros.core.metrics`` (failures = error pi; the paper's variant without failures beside it).
+
+Frame-to-frame jitter (``metrics.frame_jitter``, as ``training.filter_eval`` computes it): the ground-truth
+frames are the stamps with orientation ground truth, in stamp order; an object is the same across frames when
+its category and its detection id (``Detection2D.id``), or without an id its detection index, are the same (the
+demo bag writes its detections in a fixed scene order and no ids). A pair counts where the object has ground
+truth and an orientation estimate in both frames.
 """
 
 from __future__ import annotations
@@ -56,7 +62,8 @@ class PredictedObject:
 @dataclass(frozen=True)
 class GroundTruthObject:
     """Ground truth of one detection: rotation (3, 3) optical frame (None = no orientation ground truth),
-    keypoints_xy (K, 2) image px and visible (K,) indexed by template id; box (4,) image px or None."""
+    keypoints_xy (K, 2) image px and visible (K,) indexed by template id; box (4,) image px or None;
+    detection_id: the detection's own id ("" = none)."""
 
     stamp_ns: int
     detection_index: int
@@ -65,6 +72,7 @@ class GroundTruthObject:
     keypoints_xy: np.ndarray
     visible: np.ndarray
     box: np.ndarray | None
+    detection_id: str = ""
 
 
 def predicted_from_result(stamp_ns: int, obj) -> PredictedObject:
@@ -152,7 +160,7 @@ def _keypoint_table(reader: BagReader, topic: str) -> dict[tuple[int, int], tupl
     return table
 
 
-def _detection_table(reader: BagReader, topic: str) -> dict[tuple[int, int], tuple[str, np.ndarray]]:
+def _detection_table(reader: BagReader, topic: str) -> dict[tuple[int, int], tuple[str, np.ndarray, str]]:
     table = {}
     kind = reader.topics[topic].msgtype
     for message in reader.messages([topic]):
@@ -162,7 +170,7 @@ def _detection_table(reader: BagReader, topic: str) -> dict[tuple[int, int], tup
         boxes = boxes_from_detection2d_array(message.msg) if kind == DETECTION_ARRAY_TYPE \
             else boxes_from_box_table(message.msg)
         for index in range(len(boxes)):
-            table[(stamp, index)] = (boxes.class_ids[index], np.array(boxes.xyxy[index]))
+            table[(stamp, index)] = (boxes.class_ids[index], np.array(boxes.xyxy[index]), boxes.ids[index])
     return table
 
 
@@ -187,10 +195,10 @@ def load_ground_truth(path, pose_topic=None, keypoints_topic=None, detections_to
         detections = _detection_table(reader, detections_topic) if detections_topic else {}
     objects = {}
     for key in sorted(set(poses) | set(keypoints)):
-        class_id, box = detections.get(key, ("", None))
+        class_id, box, detection_id = detections.get(key, ("", None, ""))
         xy, visible = keypoints.get(key, (np.zeros((0, 2)), np.zeros(0, dtype=bool)))
         objects[key] = GroundTruthObject(key[0], key[1], class_names.get(class_id, class_id), poses.get(key),
-                                         xy, visible, box)
+                                         xy, visible, box, detection_id)
     used = {"pose_topic": pose_topic, "keypoints_topic": keypoints_topic,
             "detections_topic": detections_topic}
     return objects, used
@@ -203,12 +211,37 @@ def _box_size(gt: GroundTruthObject, pred: PredictedObject | None) -> float | No
     return float(max(box[2] - box[0], box[3] - box[1]))
 
 
+def _category(gt: GroundTruthObject, pred: PredictedObject | None) -> str:
+    """The ground truth's category, else (no class id in the bag) the prediction's."""
+    return pred.category if pred is not None and not gt.category else gt.category
+
+
+def jitter_by_category(predictions: dict, ground_truth: dict) -> dict[str, np.ndarray]:
+    """{category: ``metrics.frame_jitter`` values (radians)} over the ground-truth frames in stamp order; an
+    object's identity across frames is its category and detection id (its detection index without one)."""
+    truth: dict[str, dict[int, dict]] = {}
+    outputs: dict[str, dict[int, dict]] = {}
+    for key, gt in ground_truth.items():
+        if gt.rotation is None:
+            continue
+        pred = predictions.get(key)
+        category = _category(gt, pred)
+        identity = gt.detection_id or gt.detection_index
+        truth.setdefault(category, {}).setdefault(gt.stamp_ns, {})[identity] = gt.rotation
+        outputs.setdefault(category, {}).setdefault(gt.stamp_ns, {})[identity] = (
+            None if pred is None else pred.rotation)
+    stamps = sorted({gt.stamp_ns for gt in ground_truth.values() if gt.rotation is not None})
+    return {c: metrics.frame_jitter([truth[c].get(s, {}) for s in stamps], [outputs[c].get(s, {}) for s in stamps])
+            for c in truth}
+
+
 def evaluate(predictions: dict, ground_truth: dict, alpha: float = PCK_ALPHA) -> dict:
     """Metrics per category and overall. predictions / ground_truth: {(stamp_ns, index): object}.
 
     Returns {"categories": {name: block}, "all": block, "mean": {...}, "unmatched": {...},
     "errors_deg": {name: [...]}} where a block has the ``metrics.rotation_metrics`` keys plus
-    pck_learned, pck_oracle (fractions), pck_total (visible keypoints) and keypoints_per_object.
+    pck_learned, pck_oracle (fractions), pck_total (visible keypoints), keypoints_per_object and the
+    frame-to-frame jitter (``metrics.jitter_summary``: jitter_median_deg, jitter_mean_deg, jitter_pairs).
     """
     errors: dict[str, list[float]] = {}
     pck_l: dict[str, list[int]] = {}
@@ -217,7 +250,7 @@ def evaluate(predictions: dict, ground_truth: dict, alpha: float = PCK_ALPHA) ->
     unmatched = 0
     for key, gt in ground_truth.items():
         pred = predictions.get(key)
-        category = pred.category if pred is not None and not gt.category else gt.category
+        category = _category(gt, pred)
         unmatched += pred is None
         if gt.rotation is not None:
             err = float("nan") if pred is None or pred.rotation is None else rotation_error(pred.rotation,
@@ -238,11 +271,12 @@ def evaluate(predictions: dict, ground_truth: dict, alpha: float = PCK_ALPHA) ->
                 acc = table.setdefault(category, [0, 0])
                 acc[0] += correct
                 acc[1] += count
+    jitter = jitter_by_category(predictions, ground_truth)
     categories = sorted(set(errors) | set(pck_l) | set(kp_counts))
-    blocks = {c: _block(errors.get(c, []), pck_l.get(c), pck_o.get(c), kp_counts.get(c, []))
+    blocks = {c: _block(errors.get(c, []), pck_l.get(c), pck_o.get(c), kp_counts.get(c, []), jitter.get(c, []))
               for c in categories}
     everything = _block([e for v in errors.values() for e in v], _sum(pck_l.values()), _sum(pck_o.values()),
-                        [k for v in kp_counts.values() for k in v])
+                        [k for v in kp_counts.values() for k in v], [j for v in jitter.values() for j in v])
     extra = sum(1 for k in predictions if k not in ground_truth)
     return {
         "categories": blocks,
@@ -262,13 +296,14 @@ def _sum(pairs) -> list[int] | None:
     return [sum(p[0] for p in pairs), sum(p[1] for p in pairs)] if pairs else None
 
 
-def _block(errors: list[float], pck_learned, pck_oracle, keypoint_counts: list[int]) -> dict:
+def _block(errors: list[float], pck_learned, pck_oracle, keypoint_counts: list[int], jitter) -> dict:
     block = metrics.rotation_metrics(np.asarray(errors, dtype=np.float64))
     block["failure_rate"] = block["n_failed"] / block["n"] if block["n"] else float("nan")
     block["pck_learned"] = pck_learned[0] / pck_learned[1] if pck_learned and pck_learned[1] else float("nan")
     block["pck_oracle"] = pck_oracle[0] / pck_oracle[1] if pck_oracle and pck_oracle[1] else float("nan")
     block["pck_total"] = int(pck_learned[1]) if pck_learned else 0
     block["keypoints_per_object"] = float(np.mean(keypoint_counts)) if keypoint_counts else float("nan")
+    block.update(metrics.jitter_summary(jitter))
     return block
 
 

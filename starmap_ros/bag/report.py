@@ -59,8 +59,14 @@ def _deg(value) -> str:
     return "-" if value is None or not np.isfinite(value) else f"{value:.1f}"
 
 
+def _jitter(value) -> str:
+    # two decimals: the filtered jitter is a fraction of a degree
+    return "-" if value is None or not np.isfinite(value) else f"{value:.2f}"
+
+
 METRICS_HEADER = ("category", "objects", "failed", "MedErr (deg)", "Acc@pi/6 (%)", "Acc@pi/18 (%)",
-                  "MedErr w/o failures (deg)", "PCK@0.1 learned (%)", "PCK@0.1 oracle (%)", "keypoints/object")
+                  "jitter median (deg)", "MedErr w/o failures (deg)", "PCK@0.1 learned (%)", "PCK@0.1 oracle (%)",
+                  "keypoints/object")
 
 
 def metrics_table(result: dict) -> str:
@@ -68,11 +74,11 @@ def metrics_table(result: dict) -> str:
     rows = []
     for name, b in list(result["categories"].items()) + [("**all**", result["all"])]:
         rows.append([name or "(no class)", b["n"], b["n_failed"], _deg(b["med_err_deg"]), _pct(b["acc_pi6"]),
-                     _pct(b["acc_pi18"]), _deg(b["med_err_deg_paper"]), _pct(b["pck_learned"]),
-                     _pct(b["pck_oracle"]), _deg(b["keypoints_per_object"])])
+                     _pct(b["acc_pi18"]), _jitter(b.get("jitter_median_deg")), _deg(b["med_err_deg_paper"]),
+                     _pct(b["pck_learned"]), _pct(b["pck_oracle"]), _deg(b["keypoints_per_object"])])
     m = result["mean"]
     rows.append(["**mean of categories**", "", "", _deg(m["med_err_deg"]), _pct(m["acc_pi6"]), _pct(m["acc_pi18"]),
-                 "", _pct(m["pck_learned"]), _pct(m["pck_oracle"]), ""])
+                 "", "", _pct(m["pck_learned"]), _pct(m["pck_oracle"]), ""])
     return "\n".join(markdown_table(METRICS_HEADER, rows))
 
 
@@ -89,7 +95,9 @@ def eval_markdown(result: dict, title: str, context: list[str] | None = None) ->
               "MedErr, Acc@pi/6 and Acc@pi/18 count an object without an orientation estimate as an error of "
               "pi; 'MedErr w/o failures' is the paper's variant that leaves them out. PCK@0.1: a visible "
               "ground-truth keypoint is correct when the prediction for it is closer than 0.1 x max(box h, "
-              "w) pixels (learned: template identity; oracle: nearest prediction).", ""]
+              "w) pixels (learned: template identity; oracle: nearest prediction). Jitter: over consecutive "
+              "ground-truth frames where the same object has an orientation in both, |angle between the two "
+              "outputs - the true change| (its median; '-' without such pairs).", ""]
     return "\n".join(parts)
 
 

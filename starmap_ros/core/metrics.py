@@ -6,13 +6,20 @@ The paper's variant, which leaves failures out, is reported beside it under ``*_
 
 PCK@alpha: a ground-truth keypoint is correct when the prediction for it lies strictly closer than
 ``alpha * max(h, w)`` of the object's box, in original-image pixels.
+
+Frame-to-frame jitter (issue 17, the temporal filter's figure): over consecutive frames where an object has
+ground truth and an output in both, |angle(out_t, out_{t-1}) - angle(true_t, true_{t-1})|; its median in
+degrees is the headline. ``frame_jitter`` is the one implementation (``training.filter_eval`` on rendered
+sequences, ``starmap-bag eval`` on bags).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Hashable, Mapping, Sequence
 
 import numpy as np
+
+from starmap_ros.core.geometry import rotation_error
 
 PI6 = np.pi / 6.0
 PI18 = np.pi / 18.0
@@ -105,3 +112,36 @@ def pck_table(counts: dict[str, tuple[int, int]]) -> dict[str, float]:
     table = {cat: (c / t if t else float("nan")) for cat, (c, t) in sorted(counts.items())}
     table["mean"] = _finite_mean(table.values())
     return table
+
+
+def frame_jitter(truth: Sequence[Mapping[Hashable, np.ndarray]],
+                 outputs: Sequence[Mapping[Hashable, np.ndarray | None]]) -> np.ndarray:
+    """Frame-to-frame orientation jitter in radians: (P,) values, one per consecutive pair of frames (t-1, t)
+    and object k that has ground truth and an output in both.
+
+    truth[t]: {object key: true rotation (3, 3)} of frame t; outputs[t]: {object key: output rotation (3, 3) or
+    None (no estimate)}; both frames in one camera frame (e.g. optical), keys naming the same object in every
+    frame. A value is |angle(out_t, out_{t-1}) - angle(true_t, true_{t-1})| (geodesic angles): the part of the
+    output's change between frames that the object's true change does not explain, 0 for an exact output.
+    """
+    if len(truth) != len(outputs):
+        raise ValueError(f"frame_jitter: {len(truth)} frames of truth but {len(outputs)} of outputs")
+    values = []
+    for t in range(1, len(truth)):
+        for key, true in truth[t].items():
+            before_true = truth[t - 1].get(key)
+            found, before = outputs[t].get(key), outputs[t - 1].get(key)
+            if before_true is None or found is None or before is None:
+                continue
+            values.append(abs(rotation_error(found, before) - rotation_error(true, before_true)))
+    return np.asarray(values, dtype=np.float64)
+
+
+def jitter_summary(jitter) -> dict[str, float]:
+    """jitter_median_deg, jitter_mean_deg (NaN without pairs) and jitter_pairs of ``frame_jitter`` values
+    (radians)."""
+    values = np.degrees(np.asarray(jitter, dtype=np.float64).reshape(-1))
+    if values.size == 0:
+        return {"jitter_median_deg": float("nan"), "jitter_mean_deg": float("nan"), "jitter_pairs": 0}
+    return {"jitter_median_deg": float(np.median(values)), "jitter_mean_deg": float(np.mean(values)),
+            "jitter_pairs": int(values.size)}

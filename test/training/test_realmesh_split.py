@@ -180,3 +180,20 @@ def test_per_mesh_summary_of_an_evaluation(real_cache, tmp_path):
         errors = [np.pi if o[field]["predicted/depth"] is None else o[field]["predicted/depth"] for o in objects]
         assert table["pooled"]["overall"]["acc_pi6"] == pytest.approx(np.mean(np.array(errors) <= np.pi / 6))
     assert "| test/box_a | cabinet | 3 |" in (tmp_path / "r" / "realmesh_meshes.md").read_text()
+
+
+def test_real_sources_keeps_only_those_sources_and_the_digest_names_the_models(mesh_dir, tmp_path):
+    entries = [json.loads(line) for line in (mesh_dir / "models.jsonl").read_text().splitlines()]
+    for entry in entries:
+        entry["source"] = "other" if entry["id"] == "test/box_c" else "test"
+    (tmp_path / "models.jsonl").write_text("".join(json.dumps(e) + "\n" for e in entries))
+    (tmp_path / "obj").symlink_to(mesh_dir / "obj")
+    every = GenerateConfig(0, 0, 0, 0, real_meshes=str(tmp_path), real_split="train", real_views=2)
+    only_test = GenerateConfig(0, 0, 0, 0, real_meshes=str(tmp_path), real_split="train", real_views=2,
+                               real_sources=("test",))
+    assert [m.id for m in every.real_blocks()["train"][0]] == ["test/box_c"]
+    assert only_test.real_blocks()["train"][0] == () and only_test.file_counts()["train"] == 0
+    assert "real_sources" not in only_test.to_json()  # the digest, not the filter, identifies the cache
+    assert only_test.to_json()["real_models"] != every.to_json()["real_models"]
+    with pytest.raises(ValueError, match="real-sources.*make meshes"):
+        GenerateConfig(0, 0, 0, 0, real_meshes=str(tmp_path), real_sources=("torcs",))

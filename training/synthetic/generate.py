@@ -63,7 +63,8 @@ class GenerateConfig:
     """What to generate: samples per split, image side in pixels, seed, image format, template instances, and
     optionally wide cameras (``wide_fov_deg`` (low, high) degrees, None = off; ``wide_offset``, ``wide_span``:
     see ``wide.WideCameraConfig``), and optionally real meshes (``real_meshes``: the ``make meshes`` folder,
-    None = off; ``real_split``, ``real_views``, ``real_val_views``: see ``realmesh``)."""
+    None = off; ``real_split``, ``real_views``, ``real_val_views``, ``real_sources``: see ``realmesh``). The
+    manifest identifies the real models by their digest (``real_models``), not by ``real_sources``."""
 
     train: int = 20000
     val: int = 500
@@ -81,6 +82,7 @@ class GenerateConfig:
     real_split: str = "test"
     real_views: int = 10
     real_val_views: int = 1
+    real_sources: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         bad = {s: n for s, n in self.counts().items() if n < 0}
@@ -109,7 +111,8 @@ class GenerateConfig:
 
     def real_blocks(self) -> dict:
         """Output split -> (real models, views per model); {} without ``real_meshes``."""
-        return realmesh.real_blocks(self.real_meshes, self.real_split, self.real_views, self.real_val_views)
+        return realmesh.real_blocks(self.real_meshes, self.real_split, self.real_views, self.real_val_views,
+                                    self.real_sources)
 
     def file_counts(self) -> dict[str, int]:
         """Records per output file (<split>.jsonl): the procedural counts plus the real-mesh views."""
@@ -122,6 +125,7 @@ class GenerateConfig:
         """The config as stored in the manifest (with the generator version and the category split); the wide
         options only appear when they are on, so default caches keep their manifest."""
         fields = asdict(self)
+        fields.pop("real_sources")  # a filter: the real_models digest below says which models were rendered
         if self.wide_fov_deg is None:
             fields = {k: v for k, v in fields.items() if k not in WIDE_FIELDS}
         if not self.dense:
@@ -312,7 +316,8 @@ def main(argv=None) -> int:
         config = GenerateConfig(args.train, args.val, args.test, args.novel, args.size, args.seed,
                                 args.image_format, args.template_instances, wide_fov, args.wide_offset,
                                 tuple(args.wide_span), args.dense, args.real_meshes, args.real_split,
-                                args.real_views, args.real_val_views)
+                                args.real_views, args.real_val_views,
+                                None if args.real_sources is None else tuple(args.real_sources.split(",")))
         manifest = generate_dataset(args.out, config, args.workers, args.chunk, args.overwrite,
                                     progress=not args.quiet)
     except ValueError as exc:

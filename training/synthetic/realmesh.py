@@ -142,17 +142,26 @@ def real_sample_frame(model: RealModel, split: str, view: int, seed: int, size: 
     return image, replace(record, split=REAL_TEST_FILES.get(split, split), extra=extra), frame
 
 
-def real_blocks(mesh_dir: str | None, real_split: str, views: int, val_views: int
-                ) -> dict[str, tuple[tuple[RealModel, ...], int]]:
+def real_blocks(mesh_dir: str | None, real_split: str, views: int, val_views: int,
+                sources: tuple[str, ...] | None = None) -> dict[str, tuple[tuple[RealModel, ...], int]]:
     """Output split -> (its models, views per model) of the generator's real-mesh options; {} when
-    ``mesh_dir`` is None. ``views`` for every split but val, which gets ``val_views`` (0: none)."""
+    ``mesh_dir`` is None. ``views`` for every split but val, which gets ``val_views`` (0: none). ``sources``
+    keeps only the models of those registry sources (None: all), so a cache rendered before a source was added
+    to the table can be reproduced."""
     if real_split not in REAL_SPLIT_CHOICES:
         raise ValueError(f"--real-split must be one of {REAL_SPLIT_CHOICES}, got {real_split!r}")
     if mesh_dir is None:
         return {}
     if views < 1 or val_views < 0:
         raise ValueError(f"--real-views must be >= 1 and --real-val-views >= 0, got {views}, {val_views}")
-    blocks = split_models(read_model_table(str(mesh_dir)), real_split)
+    models = read_model_table(str(mesh_dir))
+    if sources is not None:
+        unknown = sorted(set(sources) - {m.source for m in models})
+        if unknown:
+            raise ValueError(f"--real-sources {','.join(sources)}: {unknown} have no model in "
+                             f"{mesh_dir}/models.jsonl; run make meshes with those sources")
+        models = tuple(m for m in models if m.source in sources)
+    blocks = split_models(models, real_split)
     return {split: (models, val_views if split == "val" else views) for split, models in blocks.items()}
 
 
@@ -173,3 +182,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--real-views", type=int, default=10, help="with --real-meshes: random views per mesh")
     parser.add_argument("--real-val-views", type=int, default=1,
                         help="with --real-split train: views per train mesh in val.jsonl (0: none)")
+    parser.add_argument("--real-sources", default=None, metavar="A,B",
+                        help="with --real-meshes: only the models of these sources (models.csv 'source' column, "
+                             "comma-separated; default: all)")
