@@ -159,11 +159,12 @@ ablation: venv
 	MINUTES=$(ABLATION_MINUTES) PY=$(PY) bash training/ablation.sh $(ABLATION_RUNS)
 
 ## make meshes: real registry meshes (issue 15): apt-get download torcs-data, redeclipse-data (nieb, CC0),
-## morse-simulator-data and flightgear-data-ai (30 aircraft; no install), extract only the needed files, convert
-## with assimp (installs assimp-utils when missing), normalise to the canonical frame from
-## training/meshes/models.csv, snap keypoints; writes data/meshes/ (obj/, models.jsonl, every source's entries
-## kept) and the contact sheets docs/meshes_<source>.png. Needs root (or sudo) for apt.
-MESH_SOURCES ?= torcs,redeclipse,morse,flightgear_ai
+## morse-simulator-data, flightgear-data-ai (30 aircraft) and flightgear-data-base (cars, buses, boats; 1.34 GB)
+## (no install), extract only the needed files, convert with assimp (installs assimp-utils when missing),
+## normalise to the canonical frame from training/meshes/models.csv, snap keypoints; writes data/meshes/ (obj/,
+## models.jsonl, every source's entries kept) and the contact sheets docs/meshes_<source>.png. Needs root (or
+## sudo) for apt.
+MESH_SOURCES ?= torcs,redeclipse,morse,flightgear_ai,flightgear_base
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .PHONY: meshes
 meshes: venv

@@ -62,6 +62,18 @@ ANCHORS: dict[str, dict[str, tuple[float, float, float]]] = {
                "shoulder_left": (1.0, 0.0, 0.4), "shoulder_right": (-1.0, 0.0, 0.4),
                "bottom_front": (0.0, -1.0, -1.0), "bottom_back": (0.0, 1.0, -1.0),
                "bottom_left": (1.0, 0.0, -1.0), "bottom_right": (-1.0, 0.0, -1.0)},
+    # Bus: body corners (bottom at the sill, above the wheels) and the outer hubs of the front and back axles,
+    # at the procedural builder's proportions (axles 15-25 % of the length in from each end).
+    "bus": {**{f"{fb}_top_{side}": (sx, sy, 1.0) for fb, sy in (("front", -1.0), ("back", 1.0))
+               for side, sx in (("left", 1.0), ("right", -1.0))},
+            **{f"{fb}_bottom_{side}": (sx, sy, -0.8) for fb, sy in (("front", -1.0), ("back", 1.0))
+               for side, sx in (("left", 1.0), ("right", -1.0))},
+            "wheel_front_left": (1.0, -0.63, -0.72), "wheel_front_right": (-1.0, -0.63, -0.72),
+            "wheel_back_left": (1.0, 0.6, -0.72), "wheel_back_right": (-1.0, 0.6, -0.72)},
+    # Boat: hull points only (cabins and masts differ too much between real boats to anchor in a box); the deck
+    # lies low in a box that holds the superstructure, so deck anchors sit below mid-height and snap onto it.
+    "boat": {"bow": (0.0, -1.0, -0.3), "stern_left": (0.8, 1.0, -0.4), "stern_right": (-0.8, 1.0, -0.4),
+             "stern_bottom": (0.0, 1.0, -1.0), "deck_mid_left": (1.0, 0.0, -0.5), "deck_mid_right": (-1.0, 0.0, -0.5)},
     "aeroplane": {"nose_tip": (0.0, -1.0, 0.0), "tail_end": (0.0, 1.0, 0.3), "wing_left_tip": (1.0, 0.0, 0.0),
                   "wing_right_tip": (-1.0, 0.0, 0.0), "stab_left_tip": (0.35, 0.9, 0.3),
                   "stab_right_tip": (-0.35, 0.9, 0.3), "fin_top": (0.0, 0.85, 1.0)},

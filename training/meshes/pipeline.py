@@ -38,7 +38,7 @@ def load_source_meshes(source: Source, raw: Path, rows: list[ModelRow]) -> dict[
                 raise ValueError(f"{row.id}: no object {row.object!r} in {path}; has {sorted(scenes[row.path])}")
             meshes[row.id] = scenes[row.path][row.object]
         else:
-            meshes[row.id] = convert_single(path)
+            meshes[row.id] = convert_single(path, source.helpers)
     return meshes
 
 
@@ -67,7 +67,8 @@ def build_source(source: Source, rows: list[ModelRow], out: Path, sheet: Path | 
         sheet_entries.append((row.id, row.split, instance))
     if sheet is not None:
         sheet.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(sheet), contact_sheet(sheet_entries))
+        # Level 9: the sheets are mostly flat grey, so it writes about half the bytes of OpenCV's default.
+        cv2.imwrite(str(sheet), contact_sheet(sheet_entries), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     return entries
 
 
