@@ -175,13 +175,13 @@ meshes: venv
 ## make eval-realmesh: the shipped model on renders of held-out real meshes (issue 15; docs/realmesh.md). Renders
 ## the table's test meshes of seen categories (realmesh) and every mesh of a novel category (realmesh_novel), 30
 ## random views each, with the generator's randomisation, beside procedural test / novel splits of the same seed
-## and size (7 and 11 meshes x 30 views); evaluates all four (reports/eval_realmesh/report.md) and writes the
+## and size (13 and 31 meshes x 30 views); evaluates all four (reports/eval_realmesh/report.md) and writes the
 ## per-mesh figures with mesh-clustered standard errors (realmesh_meshes.md). About 2 min on 2 cores.
 REALMESH_DATA := data/eval_realmesh
 REALMESH_REPORTS := reports/eval_realmesh
 .PHONY: eval-realmesh
 eval-realmesh: meshes
-	$(PY) -m training.synthetic.generate --out $(REALMESH_DATA) --train 0 --val 0 --test 210 --novel 330 \
+	$(PY) -m training.synthetic.generate --out $(REALMESH_DATA) --train 0 --val 0 --test 390 --novel 930 \
 		--real-meshes data/meshes --real-split test --real-views 30 --seed 31 --workers 2 --quiet
 	$(PY) -m training.evaluate --model $(MODEL) --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
 		--out $(REALMESH_REPORTS) --latency-runs 0 --no-progress

@@ -1,0 +1,70 @@
+"""The accuracy/latency table (training.model_table) and the validation curves (training.val_curve) on tiny
+ONNX models and hand-written report and log files."""
+
+import csv
+import json
+
+import pytest
+
+from test.runtime.tiny_model import build_tiny_model
+from training import model_table, val_curve
+
+
+def write_report(folder, splits: dict[str, tuple[float, float]]) -> str:
+    """report.json with split -> (plain, symmetry-aware) overall Acc@pi/6 of the depth solver."""
+    folder.mkdir(parents=True, exist_ok=True)
+    body = {s: {"n": 10, "rotation": {model_table.KEY: {"overall": {"acc_pi6": p, "acc_pi18": p / 2,
+                                                                    "med_err_deg": 40 - 10 * p}}},
+                "rotation_sym": {model_table.KEY: {"overall": {"acc_pi6": q, "acc_pi18": q / 2,
+                                                               "med_err_deg": 40 - 10 * q}}}}
+            for s, (p, q) in splits.items()}
+    (folder / "report.json").write_text(json.dumps({"splits": body}))
+    return str(folder)
+
+
+def test_table_measures_every_model_and_chooses_the_best_affordable(tmp_path, capsys):
+    small = build_tiny_model(tmp_path / "small.onnx", input_size=32, output_size=8)
+    large = build_tiny_model(tmp_path / "large.onnx", input_size=128, output_size=32)
+    ref = write_report(tmp_path / "ref", {"test": (0.4, 0.5), "novel": (0.2, 0.25)})
+    better = write_report(tmp_path / "better", {"test": (0.6, 0.7)})
+    realmesh = write_report(tmp_path / "better_real", {"realmesh": (0.3, 0.35)})
+    args = ["--out", str(tmp_path / "out"), "--runs", "5", "--threads", "1", "--reference", "ref",
+            "--model", f"ref={small}:{ref}", "--model", f"better={large}:{better},{realmesh}"]
+    assert model_table.main(args + ["--max-cost", "1000"]) == 0
+    result = json.loads((tmp_path / "out" / "model_table.json").read_text())
+    rows = {r["name"]: r for r in result["rows"]}
+    assert result["chosen"] == "better" and rows["ref"]["cost"] == 1.0 and rows["better"]["ms_per_crop"] > 0
+    assert rows["better"]["splits"]["realmesh"]["sym_acc_pi6"] == 0.35  # merged from the second folder
+    assert "0.700 (0.600)" in (tmp_path / "out" / "model_table.md").read_text()
+    # a budget below the larger model's cost keeps the reference
+    assert model_table.choose(result["rows"], "ref", rows["better"]["cost"] * 0.99) == "ref"
+    assert model_table.main(args[:-4] + ["--model", f"x={small}"]) == 2
+    assert "expected NAME=MODEL.onnx" in capsys.readouterr().err
+
+
+def test_missing_report_names_the_command(tmp_path):
+    with pytest.raises(SystemExit, match="training.evaluate"):
+        model_table.merged_splits((str(tmp_path / "nowhere"),))
+
+
+def write_run(folder, rows: list[tuple[float, float]], wall_s: float, init_from: str | None = None) -> str:
+    folder.mkdir(parents=True)
+    with open(folder / "val_log.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["step", "acc_pi6", "med_err_deg", "elapsed_s"])
+        writer.writerows([i, acc, 90 - 60 * acc, t] for i, (t, acc) in enumerate(rows))
+    (folder / "config.json").write_text(json.dumps({"train": {"init_from": init_from}}))
+    (folder / "summary.json").write_text(json.dumps({"wall_time_s": wall_s}))
+    return str(folder)
+
+
+def test_a_chain_reads_as_one_curve(tmp_path):
+    first = write_run(tmp_path / "first", [(360.0, 0.1), (3600.0, 0.3)], wall_s=3600.0)
+    second = write_run(tmp_path / "second", [(1800.0, 0.5)], 1800.0, init_from=f"{first}/last.pt")
+    out = tmp_path / "plots" / "curves.png"
+    val_curve.main(["--run", first, "--run", second, "--out", str(out)])
+    assert out.stat().st_size > 1000
+    points = list(csv.DictReader(open(out.with_suffix(".csv"))))
+    assert [(p["run"], float(p["hours"])) for p in points] == [("first", 0.1), ("first", 1.0), ("second", 1.5)]
+    alone = val_curve.read_curve(second, val_curve.chain_offset_s(second, {second}))
+    assert alone.hours == (0.5,)  # its parent not listed: no offset

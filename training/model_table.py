@@ -1,0 +1,163 @@
+"""The accuracy/latency table the shipped model is chosen on (issue 15, point 6).
+
+    python -m training.model_table --out reports/model_table \
+        --model cpu_small=bench/reference/starmap_cpu_small.onnx:reports/ref_fp32,reports/ref_realmesh \
+        --model lite0_128=runs/lite0_c1/model.onnx:reports/lite0_fp32,reports/lite0_realmesh \
+        --reference cpu_small --max-cost 4
+
+Each ``--model NAME=ONNX:REPORT[,REPORT...]`` names an ONNX model and the ``report.json`` folders that
+``python -m training.evaluate`` wrote for it (several folders are merged by split: the procedural test / novel
+report and the real-mesh one). The latency of every model is measured here, side by side in one process:
+batch 1, FP32 or INT8 as the file is, ``--threads`` ONNX Runtime threads, ``--runs`` rounds in which each model
+runs once on the same random crop in turn (interleaved, so a change of machine load hits every model alike);
+the figure is the median milliseconds per crop. Accuracy: the depth solver's overall Acc@pi/6, Acc@pi/18 and
+MedErr (degrees), symmetry-aware and plain, per split. The choice: the model with the best symmetry-aware test
+Acc@pi/6 among those costing at most ``--max-cost`` times the reference per crop. Written to ``--out``:
+``model_table.md`` and ``model_table.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from starmap_ros.core.tables import markdown_table
+
+KEY = "predicted/depth"
+SPLITS = ("test", "realmesh", "novel", "realmesh_novel")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One row: name, ONNX path, report folders (each with report.json)."""
+
+    name: str
+    model: str
+    reports: tuple[str, ...]
+
+
+def parse_candidate(text: str) -> Candidate:
+    """``NAME=ONNX:REPORT[,REPORT...]`` -> Candidate; ValueError naming the expected form."""
+    name, _, rest = text.partition("=")
+    model, _, reports = rest.partition(":")
+    if not name or not model.endswith(".onnx") or not reports:
+        raise ValueError(f"--model {text!r}: expected NAME=MODEL.onnx:REPORT_DIR[,REPORT_DIR...]")
+    return Candidate(name, model, tuple(r for r in reports.split(",") if r))
+
+
+def merged_splits(reports: tuple[str, ...]) -> dict[str, dict]:
+    """Split name -> that split's report entry, from every folder's report.json (a later folder wins)."""
+    splits: dict[str, dict] = {}
+    for folder in reports:
+        path = os.path.join(folder, "report.json")
+        try:
+            with open(path, encoding="utf-8") as f:
+                splits.update(json.load(f).get("splits", {}))
+        except FileNotFoundError:
+            raise SystemExit(f"model_table: {path} does not exist; run python -m training.evaluate first") from None
+    return splits
+
+
+def split_figures(entry: dict) -> dict[str, float]:
+    """Plain and symmetry-aware overall figures of one split's report entry (NaN where absent)."""
+    out = {}
+    for prefix, block in (("", "rotation"), ("sym_", "rotation_sym")):
+        overall = entry.get(block, {}).get(KEY, {}).get("overall", {})
+        for metric in ("acc_pi6", "acc_pi18", "med_err_deg"):
+            out[prefix + metric] = float(overall.get(metric, float("nan")))
+    out["n"] = int(entry.get("n", 0))
+    return out
+
+
+def interleaved_latency_ms(models: dict[str, str], runs: int, threads: int) -> dict[str, float]:
+    """Name -> median ms per batch-1 crop, every model run once per round on the same random crop."""
+    from starmap_ros.runtime.session import StarMapSession
+
+    sessions = {name: StarMapSession(path, threads=threads) for name, path in models.items()}
+    crops = {name: np.random.default_rng(0).standard_normal((1, 3, s.input_size, s.input_size)).astype(np.float32)
+             for name, s in sessions.items()}
+    times: dict[str, list[float]] = {name: [] for name in sessions}
+    for round_index in range(runs + 2):
+        for name, session in sessions.items():
+            start = time.perf_counter()
+            session.run(crops[name])
+            if round_index >= 2:  # two warm-up rounds
+                times[name].append(1000.0 * (time.perf_counter() - start))
+    return {name: float(np.median(t)) for name, t in times.items()}
+
+
+def choose(rows: list[dict], reference: str, max_cost: float) -> str | None:
+    """The most accurate row (symmetry-aware test Acc@pi/6) costing at most ``max_cost`` x the reference."""
+    ref_ms = next(r["ms_per_crop"] for r in rows if r["name"] == reference)
+    eligible = [r for r in rows if r["ms_per_crop"] <= max_cost * ref_ms and "test" in r["splits"]]
+    if not eligible:
+        return None
+    return max(eligible, key=lambda r: r["splits"]["test"]["sym_acc_pi6"])["name"]
+
+
+def render(rows: list[dict], reference: str, max_cost: float, chosen: str | None, runs: int, threads: int) -> str:
+    header = ["model", "ms/crop", "x ref"]
+    for split in SPLITS:
+        header += [f"{split} sym Acc@pi/6 (plain)", f"{split} sym MedErr (plain)"]
+    header += ["test sym Acc@pi/18", "chosen"]
+    body = []
+    for r in rows:
+        line = [r["name"], f"{r['ms_per_crop']:.2f}", f"{r['cost']:.2f}"]
+        for split in SPLITS:
+            f = r["splits"].get(split)
+            line += ["-", "-"] if f is None else [f"{f['sym_acc_pi6']:.3f} ({f['acc_pi6']:.3f})",
+                                                  f"{f['sym_med_err_deg']:.1f} ({f['med_err_deg']:.1f})"]
+        test = r["splits"].get("test")
+        line += ["-" if test is None else f"{test['sym_acc_pi18']:.3f}", "yes" if r["name"] == chosen else ""]
+        body.append(line)
+    return "\n".join([
+        "# Accuracy and latency of the candidate models", "",
+        f"Latency: median of {runs} interleaved batch-1 runs per model, {threads} ONNX Runtime threads, this "
+        f"machine; x ref = cost over `{reference}`. Accuracy: depth solver, overall; sym = symmetry-aware. "
+        f"Chosen: best symmetry-aware test Acc@pi/6 at most {max_cost:g}x the reference per crop.", "",
+        *markdown_table(header, body), ""])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m training.model_table", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", action="append", required=True, help="NAME=MODEL.onnx:REPORT_DIR[,REPORT_DIR...]")
+    p.add_argument("--reference", required=True, help="NAME of the row the cost is relative to (today's model)")
+    p.add_argument("--max-cost", type=float, default=4.0, help="largest allowed cost per crop over the reference")
+    p.add_argument("--runs", type=int, default=200, help="interleaved timing rounds")
+    p.add_argument("--threads", type=int, default=2, help="ONNX Runtime intra-op threads")
+    p.add_argument("--out", required=True, help="folder for model_table.md and model_table.json")
+    args = p.parse_args(argv)
+    try:
+        candidates = [parse_candidate(text) for text in args.model]
+    except ValueError as error:
+        print(f"model_table: {error}", file=sys.stderr)
+        return 2
+    if args.reference not in {c.name for c in candidates}:
+        print(f"model_table: --reference {args.reference!r} is not one of the --model names", file=sys.stderr)
+        return 2
+    latency = interleaved_latency_ms({c.name: c.model for c in candidates}, args.runs, args.threads)
+    rows = [{"name": c.name, "model": c.model, "ms_per_crop": latency[c.name],
+             "cost": latency[c.name] / latency[args.reference],
+             "splits": {s: split_figures(e) for s, e in merged_splits(c.reports).items() if s in SPLITS}}
+            for c in candidates]
+    chosen = choose(rows, args.reference, args.max_cost)
+    os.makedirs(args.out, exist_ok=True)
+    result = {"rows": rows, "reference": args.reference, "max_cost": args.max_cost, "chosen": chosen,
+              "runs": args.runs, "threads": args.threads}
+    with open(os.path.join(args.out, "model_table.json"), "w", encoding="utf-8") as f:
+        json.dump(result, f, indent=1)
+    text = render(rows, args.reference, args.max_cost, chosen, args.runs, args.threads)
+    with open(os.path.join(args.out, "model_table.md"), "w", encoding="utf-8") as f:
+        f.write(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
