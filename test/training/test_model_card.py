@@ -1,0 +1,45 @@
+"""The model card's data, network, aim and section lines (training.model_card) on hand-written inputs."""
+
+import pytest
+
+from training import model_card
+
+
+def test_real_meshes_are_listed_per_source_with_their_licence():
+    manifest = {"config": {"real_models": "abc123"},
+                "real_models": {"train": ["torcs/a", "torcs/b", "morse/c"], "val": ["torcs/a", "morse/c"]}}
+    (line,) = model_card._real_mesh_lines(manifest)
+    assert "3 real registry meshes" in line and "`morse` 1 (morse-simulator-data, BSD-3-clause)" in line
+    assert "`torcs` 2 (torcs-data, GPL-2+" in line and "abc123" in line
+    assert "no third-party mesh" in model_card._real_mesh_lines({"config": {}})[0]
+
+
+def test_network_and_recipe_words_follow_the_config():
+    assert "EfficientNet-Lite0" in model_card.network_line({"model": {"network": "lite0"}})
+    assert "stacked Hourglass" in model_card.network_line({"model": {"num_stacks": 2}})
+    adamw = {"optimizer": "adamw", "lr": 1e-3, "weight_decay": 0.01, "warmup_steps": 300, "schedule": "cosine",
+             "min_lr_factor": 0.01}
+    assert model_card._optimiser_words(adamw) == ("AdamW lr 0.001 (weight decay 0.01), 300 warm-up steps, cosine "
+                                                  "decay to 0.01 x lr over the budget")
+    rms = {"lr": 2.5e-4, "lr_drop_factor": 0.1, "lr_drop_at": 0.8}
+    assert model_card._optimiser_words(rms) == "RMSprop lr 0.00025, lr x0.1 after 0.8 of the last stage"
+    assert model_card._target_words({"fold_symmetry": True, "channels_last": True}) == \
+        "; symmetry folded, channels_last"
+
+
+def test_aim_is_judged_on_the_symmetry_aware_error_with_the_plain_beside_it():
+    def entry(acc, med):
+        return {"predicted/depth": {"overall": {"acc_pi6": acc, "med_err_deg": med}}}
+
+    report = {"splits": {"test": {"rotation": entry(0.80, 12.0), "rotation_sym": entry(0.86, 9.0)}}}
+    (line,) = model_card._aim_lines(report)
+    assert "Acc@pi/6 0.860, MedErr 9.0 deg (plain, the paper's protocol: 0.800, 12.0 deg): **met**" in line
+
+
+def test_a_section_file_becomes_a_level_two_heading(tmp_path):
+    path = tmp_path / "table.md"
+    path.write_text("# Accuracy and latency\n\nsome text\n## Sub\n")
+    text = model_card._section_text(str(path))
+    assert text.splitlines()[0] == "## Accuracy and latency" and "### Sub" in text and f"(`{path}`)" in text
+    with pytest.raises(SystemExit, match="does not exist"):
+        model_card._section_text(str(tmp_path / "missing.md"))
