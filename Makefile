@@ -39,20 +39,6 @@ samples: venv
 	$(PY) -m training.synthetic.generate --out data/synthetic/samples --train 48 --val 0 --test 0 --novel 0 --seed 7
 	$(PY) -m training.contact_sheet --cache data/synthetic/samples --out docs/samples.png --n 24
 
-## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md).
-DATA := data/synthetic/default
-BASE_RUN := runs/cpu_small
-RUN ?= runs/cpu_small_ft
-MODEL := starmap_ros/models/starmap_default.onnx
-data: venv
-	$(PY) -m training.synthetic.generate --out $(DATA) --train 20000 --val 500 --test 1000 --novel 1000 \
-		--size 256 --seed 0 --workers 2
-train: data
-	$(PY) -m training.train --data $(DATA) --out $(BASE_RUN) --preset cpu_small --time-budget-minutes 90 \
-		--stage-fractions 0.2,0.2,0.6 --batch-size 16 --workers 2 --threads 2 --lr-drop-at 0.8 --seed 0 --no-progress
-	$(PY) -m training.train --data $(DATA) --out $(RUN) --preset cpu_small --init-from $(BASE_RUN)/last.pt \
-		--start-stage 3 --time-budget-minutes 100 --stage-fractions 0,0,1 --batch-size 16 --workers 2 --threads 2 \
-		--lr-drop-at 0.75 --seed 1 --no-progress
 ## make campaign-data / campaign-train: issue 15's campaign (pretrained Lite0 encoder on procedural objects plus
 ## views of the table's train meshes, symmetry folded). campaign-data needs data/meshes (make meshes);
 ## --real-sources pins the three sources the first run's data came from (its manifest's real_models digest
@@ -72,6 +58,26 @@ campaign-data: venv
 campaign-train: campaign-data
 	$(PY) -m training.train --data $(CAMPAIGN_DATA) --out $(CAMPAIGN_RUN) $(CAMPAIGN_FLAGS) \
 		--time-budget-minutes $(CAMPAIGN_MINUTES) --stage-fractions 0.1,0.2,0.7 --seed 0
+
+## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above.
+## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
+## real-mesh splits (make eval-realmesh's data), times them side by side with the previous shipped model
+## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
+## The confidence model is fitted afterwards by make confidence.
+DATA := $(CAMPAIGN_DATA)
+RUN ?= $(CAMPAIGN_RUN)
+MODEL := starmap_ros/models/starmap_default.onnx
+REF := bench/reference/starmap_cpu_small_v1
+data: campaign-data
+train: campaign-train
+.PHONY: model-reference
+model-reference: venv
+	$(PY) -m training.evaluate --model $(REF).onnx --data $(DATA) --split test novel --out reports/ref_v1_fp32 \
+		--latency-runs 0 --no-progress
+	$(PY) -m training.evaluate --model $(REF)_int8.onnx --data $(DATA) --split test novel --out reports/ref_v1_int8 \
+		--latency-runs 0 --no-progress
+	$(PY) -m training.evaluate --model $(REF).onnx --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
+		--out reports/ref_v1_realmesh --latency-runs 0 --no-progress
 model: venv
 	$(PY) -m training.export --checkpoint $(RUN)/last.pt --out $(MODEL)
 	$(PY) -m training.quantize --model $(MODEL) --data $(DATA) --out $(MODEL:.onnx=_int8.onnx)
@@ -79,21 +85,29 @@ model: venv
 		--latency-runs 50 --no-progress
 	$(PY) -m training.evaluate --model $(MODEL:.onnx=_int8.onnx) --data $(DATA) --split test novel \
 		--out reports/model_int8 --latency-runs 50 --no-progress
+	$(PY) -m training.evaluate --model $(MODEL) --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
+		--out reports/model_realmesh --latency-runs 0 --no-progress
+	$(PY) -m training.model_table --out reports/model_table --reference cpu_small_v1 \
+		--model cpu_small_v1=$(REF).onnx:reports/ref_v1_realmesh,reports/ref_v1_fp32 \
+		--model cpu_small_v1_int8=$(REF)_int8.onnx:reports/ref_v1_int8 \
+		--model lite0_128=$(MODEL):reports/model_realmesh,reports/model_fp32 \
+		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8
+	$(PY) -m training.val_curve --run $(RUN) --out docs/val_curves.png
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
-		--limitation "Below the aim: the canview channel is the bottleneck (Table 4: ground-truth starmap plus \
-predicted canview and depth is barely better than all predicted; ground-truth canview brings the error to a few \
-degrees). Its horizontal axes x and y are learned far worse than the vertical z (channel table: the network often \
-cannot tell an object's front from its back or left from right). The second (fine-tuning) run lifted the final \
-validation accuracy well above the first's, then levelled off at its low learning rate: the CPU budget above with the \
-0.42 M-parameter preset was not enough; train longer, on a GPU, or a larger preset." \
-		--limitation "Trained and evaluated on procedural synthetic objects only; accuracy on real images is unmeasured." \
-		--limitation "Rotationally symmetric categories (bottle, tables, boxes) are ambiguous in azimuth by construction." \
+		--section reports/model_table/model_table.md \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): one 2-core CPU \
+sitting of training; the validation curve (docs/val_curves.png) was still rising at the end, so the next run of the \
+chain (--init-from) should gain more." \
+		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
+unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \
+		--limitation "Rotationally symmetric objects (bottles, round tables, boxes) have no unique azimuth: the node \
+publishes one representative orientation and says which symmetry it assumed; the plain metric counts the other \
+equivalents as errors, the symmetry-aware one does not." \
 		--limitation "Without camera_info (or assumed_hfov_deg) the crop is affine and the rotation the crop's view-frame \
 rotation: objects far off the optical axis of a wide-angle camera carry an extra error of up to the off-axis angle. \
 With camera_info the perspective crop removes it (docs/perspective.md), but the model never saw wide-angle cameras \
-in training and loses about 5 points of Acc@pi/6 on them, centred or not."
-
+in training."
 
 ## make eval-wide: the shipped model on off-centre wide-angle synthetic scenes vs centred ones (docs/perspective.md).
 ## Three 600-object test sets with one seed: centred (the default generator), wide-angle centred (40-100 deg,

@@ -217,8 +217,10 @@ def write_plots(report: dict[str, Any], objects_by_split: dict[str, list[dict]],
     return paths
 
 
-def write_report(report: dict[str, Any], objects_by_split: dict[str, list[dict]], out_dir: str) -> dict[str, Any]:
-    """Write report.json, report.md, objects.jsonl and the plots into ``out_dir``; returns their paths."""
+def write_report_files(report: dict[str, Any], objects_by_split: dict[str, list[dict]], out_dir: str,
+                       markdown_text: str) -> dict[str, Any]:
+    """Write report.json (strict JSON: NaN as null), report.md (``markdown_text``) and objects.jsonl (one line per
+    object with its split) into ``out_dir``; returns their paths."""
     os.makedirs(out_dir, exist_ok=True)
     files = {
         "json": os.path.join(out_dir, "report.json"),
@@ -228,11 +230,17 @@ def write_report(report: dict[str, Any], objects_by_split: dict[str, list[dict]]
     with open(files["json"], "w", encoding="utf-8") as f:
         json.dump(_json_safe(report), f, indent=1)
     with open(files["markdown"], "w", encoding="utf-8") as f:
-        f.write(markdown(report))
+        f.write(markdown_text)
     with open(files["objects"], "w", encoding="utf-8") as f:
         for split, objects in objects_by_split.items():
             for o in objects:
                 f.write(json.dumps(_json_safe({"split": split, **o})) + "\n")
+    return files
+
+
+def write_report(report: dict[str, Any], objects_by_split: dict[str, list[dict]], out_dir: str) -> dict[str, Any]:
+    """Write report.json, report.md, objects.jsonl and the plots into ``out_dir``; returns their paths."""
+    files = write_report_files(report, objects_by_split, out_dir, markdown(report))
     files["plots"] = write_plots(report, objects_by_split, out_dir)
     files["plots"] += write_confidence_plots(confidence_model_info(report.get("model")), out_dir)
     return files

@@ -80,6 +80,30 @@ def torch_predictor(path: str, threads: int) -> tuple[Predictor, ModelSpec, Any]
     return run, spec_for_checkpoint(checkpoint), model
 
 
+def evaluate_splits(tool: str, data: str, splits: list[str], max_objects: int | None,
+                    evaluate_split: Callable[[list], list[dict]],
+                    summarize_split: Callable[[list[dict]], dict] | None = None,
+                    ) -> tuple[dict[str, dict], dict[str, list[dict]]]:
+    """Each split of ``splits`` that has ``data/<split>.jsonl`` (its first ``max_objects`` records) through
+    ``evaluate_split`` (records -> per-object dicts): returns split -> its summary (``summarize_split``, default
+    StarMap's ``summarize``, plus ``seconds``) and split -> its objects. A missing split is skipped with a line
+    naming it; SystemExit when none exists."""
+    summarize_split = summarize_split or summarize
+    summaries, objects_by_split = {}, {}
+    for split in splits:
+        path = os.path.join(data, f"{split}.jsonl")
+        if not os.path.isfile(path):
+            print(f"{tool}: no {path}; split {split!r} skipped")
+            continue
+        start = time.perf_counter()
+        objects = evaluate_split(read_records(path)[:max_objects])
+        summaries[split] = {**summarize_split(objects), "seconds": time.perf_counter() - start}
+        objects_by_split[split] = objects
+    if not summaries:
+        raise SystemExit(f"{tool}: none of the splits {splits} exist in {data}")
+    return summaries, objects_by_split
+
+
 def measure_latency(predictor: Predictor, spec: ModelSpec, runs: int, batch_size: int = 1) -> dict[str, float]:
     """Inference milliseconds per call on random crops (after two warm-up calls): median and mean."""
     x = np.random.default_rng(0).standard_normal((batch_size, 3, spec.input_size, spec.input_size))
@@ -163,19 +187,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "output_size": spec.output_size,
         "splits": {},
     }
-    objects_by_split = {}
-    for split in args.split:
-        path = os.path.join(args.data, f"{split}.jsonl")
-        if not os.path.isfile(path):
-            print(f"evaluate: no {path}; split {split!r} skipped")
-            continue
-        records = read_records(path)[: args.max_objects]
-        start = time.perf_counter()
-        objects = evaluate_records(runner, records, args.data, templates, config, not args.no_progress)
-        report["splits"][split] = {**summarize(objects), "seconds": time.perf_counter() - start}
-        objects_by_split[split] = objects
-    if not report["splits"]:
-        raise SystemExit(f"evaluate: none of the splits {args.split} exist in {args.data}")
+    report["splits"], objects_by_split = evaluate_splits(
+        "evaluate", args.data, args.split, args.max_objects,
+        lambda records: evaluate_records(runner, records, args.data, templates, config, not args.no_progress))
     if args.latency_runs > 0:
         report["latency"] = measure_latency(predictor, spec, args.latency_runs)
         report["latency"]["threads"] = args.threads

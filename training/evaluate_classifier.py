@@ -24,7 +24,6 @@ import argparse
 import json
 import math
 import os
-import time
 from typing import Any
 
 import numpy as np
@@ -39,10 +38,10 @@ from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.runtime.results import REJECTED_PREFIX, STATUS_OK
 from training.dataset import load_rgb
 from training.eval_objects import CROP_MODES, EvalConfig, PreparedRecord, crop_kind, off_axis_deg, record_intrinsics
-from training.eval_report import SPLIT_LABELS
+from training.eval_report import SPLIT_LABELS, write_report_files
 from training.eval_summary import off_axis_summary, rotation_summary
-from training.evaluate import PredictorRunner, measure_latency
-from training.records import SampleRecord, read_records
+from training.evaluate import PredictorRunner, evaluate_splits, measure_latency
+from training.records import SampleRecord
 
 KEY = "predicted/classifier"
 
@@ -218,27 +217,9 @@ def markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _json_safe(value: Any) -> Any:
-    """NaN and infinities become null so the file is strict JSON."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
-
-
 def write_report(report: dict[str, Any], objects_by_split: dict[str, list[dict]], out_dir: str) -> None:
-    os.makedirs(out_dir, exist_ok=True)
-    with open(os.path.join(out_dir, "report.json"), "w", encoding="utf-8") as f:
-        json.dump(_json_safe(report), f, indent=1)
-    with open(os.path.join(out_dir, "report.md"), "w", encoding="utf-8") as f:
-        f.write(markdown(report))
-    with open(os.path.join(out_dir, "objects.jsonl"), "w", encoding="utf-8") as f:
-        for split, objects in objects_by_split.items():
-            for o in objects:
-                f.write(json.dumps(_json_safe({"split": split, **o})) + "\n")
+    """report.json, report.md (the classifier's tables) and objects.jsonl, as training.evaluate writes them."""
+    write_report_files(report, objects_by_split, out_dir, markdown(report))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -281,20 +262,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "input_size": spec.input_size,
         "splits": {},
     }
-    objects_by_split = {}
-    for split in args.split:
-        path = os.path.join(args.data, f"{split}.jsonl")
-        if not os.path.isfile(path):
-            print(f"evaluate_classifier: no {path}; split {split!r} skipped")
-            continue
-        start = time.perf_counter()
-        objects = evaluate_records(
-            pipeline, predict, read_records(path)[: args.max_objects], args.data, config, not args.no_progress
-        )
-        report["splits"][split] = {**summarize(objects), "seconds": time.perf_counter() - start}
-        objects_by_split[split] = objects
-    if not report["splits"]:
-        raise SystemExit(f"evaluate_classifier: none of the splits {args.split} exist in {args.data}")
+    report["splits"], objects_by_split = evaluate_splits(
+        "evaluate_classifier", args.data, args.split, args.max_objects,
+        lambda records: evaluate_records(pipeline, predict, records, args.data, config, not args.no_progress),
+        summarize)
     if args.latency_runs > 0:
         report["latency"] = {**measure_latency(predict, spec, args.latency_runs), "threads": args.threads}
     write_report(report, objects_by_split, args.out)

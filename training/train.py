@@ -25,6 +25,7 @@ import json
 import os
 import shlex
 import sys
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -333,16 +334,15 @@ def check_arguments(args: argparse.Namespace) -> None:
             raise SystemExit(f"--encoder-lr-scale must be > 0, got {args.encoder_lr_scale}")
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser().parse_args(argv)
-    args.command = shlex.join(["python", "-m", "training.train", *argv])  # recorded for the model card
-    check_arguments(args)
+def execute(module: str, argv: list[str], args: argparse.Namespace, build: Callable[..., Any]) -> dict[str, Any]:
+    """Run a checked training: record the command (for the model card), set the threads, run the curriculum on
+    ``build(args, ddp, device)``'s TrainingRun (under torchrun too), write ``summary.json``; returns it."""
+    args.command = shlex.join(["python", "-m", module, *argv])
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     ddp, device = setup_distributed(args.device)
     try:
-        summary = Curriculum(build_run(args, ddp, device), loop_settings(args)).run()
+        summary = Curriculum(build(args, ddp, device), loop_settings(args)).run()
     finally:
         teardown_distributed(ddp)
     if ddp.is_main:
@@ -350,6 +350,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             json.dump(summary, f, indent=2)
         print(json.dumps({"out": args.out, **summary["metrics"], "wall_time_s": summary["wall_time_s"]}))
     return summary
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser().parse_args(argv)
+    check_arguments(args)
+    return execute("training.train", argv, args, build_run)
 
 
 if __name__ == "__main__":

@@ -18,9 +18,6 @@ weights (fresh optimiser and schedule). Score a checkpoint with ``python -m trai
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import shlex
 import sys
 from typing import Any
 
@@ -31,12 +28,12 @@ from torch import nn
 from starmap_ros.core.metrics import rotation_metrics
 from starmap_ros.core.symmetry import Symmetry, paired_errors
 from training.checkpoint import load_checkpoint
-from training.distributed import Distributed, setup_distributed, teardown_distributed, wrap_model
-from training.engine import NUM_STAGES, Curriculum, StageBudget, TrainingRun
+from training.distributed import Distributed, wrap_model
+from training.engine import NUM_STAGES, StageBudget, TrainingRun
 from training.model import config_from_dict
 from training.recipe import add_recipe_flags, check_recipe, make_optimizer
 from training.step import Precision, Progress, check_finite, to_device
-from training.train import build_loaders, loop_settings, prepare_run_dir, train_config
+from training.train import build_loaders, execute, prepare_run_dir, train_config
 from training.viewpoint_classifier import (
     TERM_NAMES,
     ClassifierConfig,
@@ -298,20 +295,8 @@ def check_arguments(args: argparse.Namespace) -> None:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
-    args.command = shlex.join(["python", "-m", "training.train_classifier", *argv])  # recorded for the card
     check_arguments(args)
-    if args.threads is not None:
-        torch.set_num_threads(args.threads)
-    ddp, device = setup_distributed(args.device)
-    try:
-        summary = Curriculum(build_run(args, ddp, device), loop_settings(args)).run()
-    finally:
-        teardown_distributed(ddp)
-    if ddp.is_main:
-        with open(os.path.join(args.out, "summary.json"), "w", encoding="utf-8") as f:
-            json.dump(summary, f, indent=2)
-        print(json.dumps({"out": args.out, **summary["metrics"], "wall_time_s": summary["wall_time_s"]}))
-    return summary
+    return execute("training.train_classifier", argv, args, build_run)
 
 
 if __name__ == "__main__":
