@@ -96,9 +96,10 @@ model: venv
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
-		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): one 2-core CPU \
-sitting of training; the validation curve (docs/val_curves.png) was still rising at the end, so the next run of the \
-chain (--init-from) should gain more." \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): one 125-minute run on \
+2 CPU cores; its validation curve (docs/val_curves.png) levelled off near Acc@pi/6 0.50 in the last half hour as \
+the cosine schedule ran out, so more of the same schedule will not reach the aim: longer runs with more data (the \
+FlightGear meshes), a larger preset on a GPU, or a new run of the chain (--init-from) at a fresh learning rate." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \
 		--limitation "Rotationally symmetric objects (bottles, round tables, boxes) have no unique azimuth: the node \

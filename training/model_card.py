@@ -184,8 +184,9 @@ def _data_lines(data: str) -> list[str]:
     manifest = _load_json(os.path.join(data, "manifest.json"))
     cfg = manifest["config"]
     sizes = ", ".join(f"{k} {v['samples']}" for k, v in manifest["splits"].items())
+    sources = ",".join(sorted({i.split("/")[0] for ids in manifest.get("real_models", {}).values() for i in ids}))
     real = (f" --real-meshes {cfg['real_meshes']} --real-split {cfg['real_split']} --real-views {cfg['real_views']} "
-            f"--real-val-views {cfg['real_val_views']}" if cfg.get("real_meshes") else "")
+            f"--real-val-views {cfg['real_val_views']} --real-sources {sources}" if cfg.get("real_meshes") else "")
     return [
         f"- Synthetic data from `python -m training.synthetic.generate --out {data} --train {cfg['train']} "
         f"--val {cfg['val']} --test {cfg['test']} --novel {cfg['novel']} --size {cfg['size']} --seed {cfg['seed']}"
