@@ -59,6 +59,22 @@ campaign-train: campaign-data
 	$(PY) -m training.train --data $(CAMPAIGN_DATA) --out $(CAMPAIGN_RUN) $(CAMPAIGN_FLAGS) \
 		--time-budget-minutes $(CAMPAIGN_MINUTES) --stage-fractions 0.1,0.2,0.7 --seed 0
 
+## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
+## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.
+CLASSIFIER_RUN ?= runs/classifier_c1
+CLASSIFIER_FLAGS := --input-size 128 --batch-size 16 --workers 1 --threads 2 --optimizer adamw --lr 1e-3 \
+	--warmup-steps 300 --schedule cosine --fold-symmetry --channels-last --image-cache memmap \
+	--val-samples 300 --val-every 800 --no-progress
+.PHONY: campaign-classifier classifier-eval
+campaign-classifier: campaign-data
+	$(PY) -m training.train_classifier --data $(CAMPAIGN_DATA) --out $(CLASSIFIER_RUN) $(CLASSIFIER_FLAGS) \
+		--time-budget-minutes $(CAMPAIGN_MINUTES) --seed 0
+classifier-eval: venv
+	$(PY) -m training.evaluate_classifier --checkpoint $(CLASSIFIER_RUN)/last.pt --data $(CAMPAIGN_DATA) \
+		--split test novel --out reports/classifier_fp32 --no-progress
+	$(PY) -m training.evaluate_classifier --checkpoint $(CLASSIFIER_RUN)/last.pt --data $(REALMESH_DATA) \
+		--split realmesh realmesh_novel --out reports/classifier_realmesh --latency-runs 0 --no-progress
+
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above.
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
 ## real-mesh splits (make eval-realmesh's data), times them side by side with the previous shipped model
@@ -91,7 +107,8 @@ model: venv
 		--model cpu_small_v1=$(REF).onnx:reports/ref_v1_realmesh,reports/ref_v1_fp32 \
 		--model cpu_small_v1_int8=$(REF)_int8.onnx:reports/ref_v1_int8 \
 		--model lite0_128=$(MODEL):reports/model_realmesh,reports/model_fp32 \
-		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8
+		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
+		--baseline classifier_lite0_128=reports/classifier_realmesh,reports/classifier_fp32
 	$(PY) -m training.val_curve --run $(RUN) --out docs/val_curves.png
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \

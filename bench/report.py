@@ -79,6 +79,17 @@ def generation_section(gen: dict) -> list[str]:
     return lines + [""]
 
 
+def model_table_section(table: dict) -> list[str]:
+    """The trained candidates' accuracy/latency table (``training.model_table``, written by ``make model``),
+    included as measured there: its own latency run on this kind of machine, not this suite's."""
+    body = table["text"].strip().splitlines()
+    body = body[1:] if body and body[0].startswith("#") else body
+    return ["## Trained models: accuracy and latency", "",
+            f"Included from `{table['path']}` (`make model`: `python -m training.model_table`, its own interleaved "
+            "latency run; the model card has the same table). The shipped model is the row marked chosen.", "",
+            *body, ""]
+
+
 def render_markdown(results: dict) -> str:
     """The whole BENCHMARKS.md text."""
     lines = [
@@ -114,4 +125,6 @@ def render_markdown(results: dict) -> str:
         lines += bag_section(results["bag_tools"])
     if results.get("generation"):
         lines += generation_section(results["generation"])
+    if results.get("model_table"):
+        lines += model_table_section(results["model_table"])
     return "\n".join(lines).rstrip() + "\n"

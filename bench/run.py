@@ -264,6 +264,11 @@ def run_suite(args) -> tuple[dict, list[str]]:
         tqdm.write(f"bench: {section} took {time.perf_counter() - section_start:.1f} s", file=sys.stderr)
     results["wall_s"] = time.perf_counter() - start
     results["errors"] = state["errors"]
+    table = args.model_table or (None if args.quick else REPO / "reports" / "model_table" / "model_table.md")
+    if table is not None and Path(table).is_file():
+        results["model_table"] = {"path": str(table), "text": Path(table).read_text(encoding="utf-8")}
+    elif args.model_table is not None:
+        state["errors"].append(f"model_table: {args.model_table} does not exist (make model writes it)")
     return results, state["errors"]
 
 
@@ -321,6 +326,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="ROS_DOMAIN_ID of the node-overhead run (one per preset from here; default 90)")
     parser.add_argument("--accuracy-data", type=Path, default=None,
                         help="data cache with test.jsonl for the INT8 vs FP32 accuracy of the shipped model")
+    parser.add_argument("--model-table", type=Path, default=None,
+                        help="model_table.md of the trained candidates (python -m training.model_table, run by "
+                             "make model) to include as a section; default reports/model_table/model_table.md when "
+                             "it exists (full mode)")
     parser.add_argument(
         "--markdown",
         type=Path,

@@ -40,3 +40,4 @@
     filter_gain: 0.5            # so3: step toward a confidence-1 measurement per frame, (0, 1]; 1 = no smoothing
     filter_gate_deg: 30.0       # so3: deg, measurements further from the filtered orientation are held back
     filter_jump_frames: 3       # so3: consistent held-back frames after which the jump is accepted (a real turn)
+    filter_follow_deg: 12.0     # so3: deg, a change this large is followed fully (gain rises with it); 0 = off

@@ -4,10 +4,13 @@ Input: an .npz of held-out objects with ``features`` (N, F) in the order of ``fe
 ``errors`` (N,) rotation errors in radians (NaN = no estimate; such rows are left out: an object without an
 estimate gets no confidence), ``split`` (N,) strings ``train`` / ``calib`` / ``test`` and optionally
 ``error_vectors`` (N, 3) ``so3_log(R_true @ R_pred^T)`` in the optical frame (rad) and ``group`` (N,) strings
-(e.g. procedural / real_mesh / novel) for per-group figures.
+(e.g. procedural / real_mesh / novel) for per-group figures; ``error_kind`` ("symmetry" or "plain") names the
+error in ``errors`` (``training.confidence_data``), and with "symmetry" the optional ``plain_errors`` (N,) let
+the report also score the confidence against the plain error (``plain_label``).
 
 Fit: standardisation and an L2 logistic regression (Newton / IRLS) on ``train`` for the label
-"error < max_error" (30 deg); then, on ``calib`` (``train`` when there is none), an isotonic calibration of the
+"error < max_error" (30 deg), with one indicator per ``category`` (N,) when the file has it (the category's logit
+offset, centred: a category the fit never saw, a novel one, gets the average); then, on ``calib`` (``train`` when there is none), an isotonic calibration of the
 logistic probability (pool adjacent violators) and the covariance table (equal-count bins of the calibrated
 probability, mean outer product of the error vectors per bin; without error vectors mean(angle^2) / 3 per axis).
 Metrics on ``test`` (else ``calib``, else ``train``; the report says which): expected calibration error over
@@ -205,12 +208,17 @@ class CalibrationData:
     error_vectors: np.ndarray | None = None
     group: np.ndarray | None = None
     dropped: int = 0
+    error_kind: str = "plain"
+    plain_errors: np.ndarray | None = None
+    category: np.ndarray | None = None
 
     def subset(self, mask) -> CalibrationData:
-        vectors = None if self.error_vectors is None else self.error_vectors[mask]
-        group = None if self.group is None else self.group[mask]
+        def pick(a):
+            return None if a is None else a[mask]
+
         return CalibrationData(self.features[mask], self.errors[mask], self.split[mask], self.feature_names,
-                               vectors, group, self.dropped)
+                               pick(self.error_vectors), pick(self.group), self.dropped, self.error_kind,
+                               pick(self.plain_errors), pick(self.category))
 
 
 def load_calibration_data(path) -> CalibrationData:
@@ -234,16 +242,32 @@ def load_calibration_data(path) -> CalibrationData:
     data = CalibrationData(features, np.asarray(arrays["errors"], dtype=np.float64),
                            np.asarray(arrays["split"]).astype(str), names,
                            None if vectors is None else np.asarray(vectors, dtype=np.float64),
-                           None if "group" not in arrays else np.asarray(arrays["group"]).astype(str))
+                           None if "group" not in arrays else np.asarray(arrays["group"]).astype(str), 0,
+                           str(arrays.get("error_kind", "plain")),
+                           None if "plain_errors" not in arrays else np.asarray(arrays["plain_errors"], np.float64),
+                           None if "category" not in arrays else np.asarray(arrays["category"]).astype(str))
     keep = np.isfinite(data.errors) & np.all(np.isfinite(features), axis=1)
     if data.error_vectors is not None:
         keep &= np.all(np.isfinite(data.error_vectors), axis=1)
     return CalibrationData(**{**data.subset(keep).__dict__, "dropped": int((~keep).sum())})
 
 
+def fit_category_offsets(z, labels, categories, l2: float) -> tuple[np.ndarray, float, dict[str, float]]:
+    """Logistic fit of standardised features z (N, F) plus one indicator per category: (weights (F,), bias,
+    category -> logit offset). The offsets are centred (count-weighted mean 0, the mean moved into the bias), so
+    a category the fit never saw gets the average prior."""
+    names = sorted(set(categories))
+    onehot = np.stack([np.asarray(categories) == name for name in names], axis=1).astype(np.float64)
+    weights, bias = fit_logistic(np.column_stack([z, onehot]), labels, l2)
+    raw = weights[z.shape[1]:]
+    centre = float(onehot.mean(axis=0) @ raw)
+    return weights[: z.shape[1]], bias + centre, {name: float(v - centre) for name, v in zip(names, raw)}
+
+
 def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool = True, covariance_bins: int = 5,
-                         max_error: float = DEFAULT_MAX_ERROR) -> ConfidenceModel:
-    """Fit on ``train`` (logistic) and ``calib`` (isotonic, covariance; ``train`` when absent)."""
+                         max_error: float = DEFAULT_MAX_ERROR, category_prior: bool = True) -> ConfidenceModel:
+    """Fit on ``train`` (logistic, with per-category offsets when ``category_prior`` and the data name
+    categories) and ``calib`` (isotonic, covariance; ``train`` when absent)."""
     train = data.subset(data.split == "train")
     if len(train.errors) < 2 or len(np.unique(train.errors < max_error)) < 2:
         raise ValueError("fit_confidence_model: the train split needs objects both below and above max_error")
@@ -251,16 +275,27 @@ def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool
     mean = train.features.mean(axis=0)
     std = train.features.std(axis=0)
     std = np.where(std > 1e-12, std, 1.0)  # a constant feature keeps weight 0 and harms nothing
-    weights, bias = fit_logistic((train.features - mean) / std, train.errors < max_error, l2)
+    z, labels = (train.features - mean) / std, train.errors < max_error
+    offsets: dict[str, float] = {}
+    if category_prior and train.category is not None:
+        weights, bias, offsets = fit_category_offsets(z, labels, train.category, l2)
+    else:
+        weights, bias = fit_logistic(z, labels, l2)
     raw = ConfidenceModel(data.feature_names, mean, std, weights, bias, [0.5], [np.zeros((3, 3))],
-                          max_error=max_error)
-    raw_p = np.asarray(raw.logistic_probability(calib.features)).reshape(-1)
+                          max_error=max_error, category_offsets=offsets)
+    raw_p = np.asarray(raw.logistic_probability(calib.features, _names(calib))).reshape(-1)
     iso_x, iso_y = fit_isotonic(raw_p, calib.errors < max_error) if isotonic else (np.zeros(0), np.zeros(0))
     calibrated = np.interp(raw_p, iso_x, iso_y) if isotonic else raw_p
     cov_p, cov_m = fit_covariance_table(calibrated, calib.errors, calib.error_vectors, covariance_bins)
     info = {"n_train": int(len(train.errors)), "n_calib": int(len(calib.errors)), "n_dropped": data.dropped,
-            "calibrated_on": "calib" if calib is not train else "train", "l2": l2}
-    return ConfidenceModel(data.feature_names, mean, std, weights, bias, cov_p, cov_m, iso_x, iso_y, max_error, info)
+            "calibrated_on": "calib" if calib is not train else "train", "l2": l2, "error": data.error_kind,
+            "category_prior": bool(offsets)}
+    return ConfidenceModel(data.feature_names, mean, std, weights, bias, cov_p, cov_m, iso_x, iso_y, max_error, info,
+                           offsets)
+
+
+def _names(data: CalibrationData) -> list[str] | None:
+    return None if data.category is None else list(data.category)
 
 
 def evaluate_model(model: ConfidenceModel, data: CalibrationData
@@ -269,13 +304,17 @@ def evaluate_model(model: ConfidenceModel, data: CalibrationData
     objects' probabilities (M,) and the objects themselves."""
     split = next(s for s in ("test", "calib", "train") if np.any(data.split == s))
     held = data.subset(data.split == split)
-    p = np.asarray(model.predict(held.features)).reshape(-1)
-    report = {"evaluated_on": split}
+    p = np.asarray(model.predict(held.features, _names(held))).reshape(-1)
+    report = {"evaluated_on": split, "error": held.error_kind}
     groups = [("all", np.ones(len(p), bool))]
     if held.group is not None:
         groups += [(f"group:{name}", held.group == name) for name in sorted(set(held.group))]
     for name, mask in groups:
         report[name] = confidence_metrics(p[mask], held.errors[mask], model.max_error)
+        if held.plain_errors is not None and held.error_kind != "plain":
+            # the same confidence scored against the plain error: what symmetric objects cost a plain reading
+            report[name]["plain_label"] = {"positive_rate": float(np.mean(held.plain_errors[mask] < model.max_error)),
+                                           "auroc": auroc(p[mask], held.plain_errors[mask] < model.max_error)}
         if held.error_vectors is not None:
             report[name]["covariance"] = covariance_check(model, p[mask], held.error_vectors[mask])
     return report, p, held
@@ -302,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="reliability diagram PNG to write (plus <stem>_<group>.png per group)")
     parser.add_argument("--l2", type=float, default=1e-3, help="L2 weight of the logistic regression (default 1e-3)")
     parser.add_argument("--no-isotonic", action="store_true", help="skip the isotonic calibration step")
+    parser.add_argument("--no-category-prior", action="store_true",
+                        help="fit no per-category logit offsets (default: fit them when the .npz has category)")
     parser.add_argument("--covariance-bins", type=int, default=5, help="equal-count bins of the covariance table")
     parser.add_argument("--max-error-deg", type=float, default=30.0, help="error bound of the probability (degrees)")
     return parser
@@ -315,7 +356,8 @@ def main(argv=None) -> int:
     try:
         data = load_calibration_data(args.features)
         model = ConfidenceModel.load(args.measure) if args.measure is not None else fit_confidence_model(
-            data, args.l2, not args.no_isotonic, args.covariance_bins, math.radians(args.max_error_deg))
+            data, args.l2, not args.no_isotonic, args.covariance_bins, math.radians(args.max_error_deg),
+            not args.no_category_prior)
     except (OSError, ValueError) as error:
         print(f"calibrate: {error}", file=sys.stderr)
         return 2

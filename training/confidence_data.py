@@ -7,8 +7,13 @@ Each object of the named splits goes through the evaluation's per-object path (`
 ``prepare_record`` crops it as the node does, one batched model call, ``decode_variants`` decodes it with
 ``StarMapPipeline.process_outputs``), and its "predicted/depth" result, the one the node publishes, gives:
 ``features`` (``core.confidence.object_confidence_features``; NaN without an estimate), ``errors`` (the
-evaluation's geodesic rotation error in the real camera's optical frame, radians; NaN without an estimate)
-and ``error_vectors`` ``so3_log(R_true @ R_pred^T)`` of those rotations (rad, optical x, y, z axes).
+evaluation's rotation error in the real camera's optical frame, radians; NaN without an estimate) and
+``error_vectors`` ``so3_log(R_true @ R_pred^T)`` of those rotations (rad, optical x, y, z axes). With
+``--error symmetry`` (the default) R_true is the equivalent of the true rotation nearest to the prediction under
+the view's declared symmetry (``core.symmetry.nearest_equivalent``), so ``errors`` is the symmetry-aware error
+of the evaluation tables: a bottle turned by its own symmetry is not wrong, and its confidence must not say so.
+``--error plain`` uses the true rotation itself. Both errors are kept (``sym_errors``, ``plain_errors``), and
+``error_kind`` names the one in ``errors``.
 
 The .npz is ``training.calibrate``'s format. ``split`` holds the role: objects of ``--fit-splits`` are
 ``train`` (logistic fit) or, a seeded ``--calib-fraction`` of them, ``calib`` (isotonic and covariance; with
@@ -27,6 +32,7 @@ import numpy as np
 
 from starmap_ros.core.confidence import FEATURE_NAMES, object_confidence_features
 from starmap_ros.core.geometry import rotation_error, so3_log, view_to_optical
+from starmap_ros.core.symmetry import Symmetry, nearest_equivalent
 from starmap_ros.runtime.results import ObjectResult
 from training.eval_objects import EvalConfig, decode_variants, evaluation_pipeline, prepare_record
 from training.records import SampleRecord, read_records
@@ -34,22 +40,36 @@ from training.records import SampleRecord, read_records
 PREDICTED_KEY = "predicted/depth"  # what the node publishes: predicted channels, depth (similarity) solver
 
 
-def object_row(result: ObjectResult | None, record: SampleRecord) -> tuple[np.ndarray, float, np.ndarray, str]:
-    """(features (F,), error rad, error vector (3,) rad, status) of one object; NaN without an estimate."""
+ERROR_KINDS = ("symmetry", "plain")
+
+
+def view_symmetry(record: SampleRecord) -> Symmetry:
+    """The view's effective symmetry from the record; none where the record declares none (real datasets, or
+    synthetic data generated before the symmetry records), as the evaluation reads it (``eval_objects``)."""
+    return Symmetry.from_text(record.extra.get("view_symmetry", "none"))
+
+
+def object_row(result: ObjectResult | None, record: SampleRecord, error_kind: str = "symmetry") -> tuple:
+    """(features (F,), error rad, error vector (3,) rad, status, plain error rad, symmetry-aware error rad) of one
+    object; ``error_kind`` picks which error (and vector) is the calibration target. NaN without an estimate."""
     nan_features = np.full(len(FEATURE_NAMES), np.nan)
-    if result is None:
-        return nan_features, float("nan"), np.full(3, np.nan), "rejected_box"
-    if result.rotation_optical is None:
-        return nan_features, float("nan"), np.full(3, np.nan), result.status
+    symmetry = view_symmetry(record) if error_kind == "symmetry" else Symmetry()
+    if result is None or result.rotation_optical is None:
+        status = "rejected_box" if result is None else result.status
+        return nan_features, float("nan"), np.full(3, np.nan), status, float("nan"), float("nan")
     features = object_confidence_features(result)
+    predicted = np.asarray(result.rotation_optical)
     true_optical = view_to_optical(record.camera_rotation())  # the real camera, as the evaluation scores it
-    error = float(rotation_error(result.rotation_optical, true_optical))
-    vector = so3_log(true_optical @ np.asarray(result.rotation_optical).T)
-    return (nan_features if features is None else features), error, np.asarray(vector, dtype=np.float64), \
-        result.status
+    nearest = nearest_equivalent(predicted, true_optical, symmetry)
+    plain, aware = float(rotation_error(predicted, true_optical)), float(rotation_error(predicted, nearest))
+    target = nearest if error_kind == "symmetry" else true_optical
+    vector = np.asarray(so3_log(target @ predicted.T), dtype=np.float64)
+    error = aware if error_kind == "symmetry" else plain
+    return (nan_features if features is None else features), error, vector, result.status, plain, aware
 
 
-def records_rows(runner, records: list[SampleRecord], root: str, templates, config: EvalConfig) -> list[tuple]:
+def records_rows(runner, records: list[SampleRecord], root: str, templates, config: EvalConfig,
+                 error_kind: str = "symmetry") -> list[tuple]:
     """``object_row`` of every record, ``config.batch_size`` crops per model call (the evaluation's loop)."""
     pipeline = evaluation_pipeline(runner, templates, config)
     rows = []
@@ -61,7 +81,7 @@ def records_rows(runner, records: list[SampleRecord], root: str, templates, conf
             outputs = np.asarray(pipeline.runner.run(np.concatenate([p.crops.batch for p in cropped])))
             decoded = decode_variants(pipeline, outputs, cropped, config)[PREDICTED_KEY]
             results = {id(p): r for p, r in zip(cropped, decoded)}
-        rows += [object_row(results.get(id(p)), p.record) for p in prepared]
+        rows += [object_row(results.get(id(p)), p.record, error_kind) for p in prepared]
     return rows
 
 
@@ -75,9 +95,10 @@ def assign_roles(groups: np.ndarray, fit_splits, calib_fraction: float, seed: in
     return roles
 
 
-def collect(runner, data_dirs, splits, templates_for, config: EvalConfig, max_objects: int | None = None) -> dict:
+def collect(runner, data_dirs, splits, templates_for, config: EvalConfig, max_objects: int | None = None,
+            error_kind: str = "symmetry") -> dict:
     """The .npz arrays (without roles) of every ``split`` of every data folder (missing split files skipped)."""
-    rows, groups, categories, sources = [], [], [], []
+    rows, groups, categories, sources, undeclared = [], [], [], [], 0
     for data in data_dirs:
         for split in splits:
             path = os.path.join(data, f"{split}.jsonl")
@@ -85,14 +106,20 @@ def collect(runner, data_dirs, splits, templates_for, config: EvalConfig, max_ob
                 print(f"confidence_data: no {path}; split {split!r} skipped", file=sys.stderr)
                 continue
             records = read_records(path)[:max_objects]
-            rows += records_rows(runner, records, data, templates_for(data), config)
+            undeclared += sum("view_symmetry" not in r.extra for r in records)
+            rows += records_rows(runner, records, data, templates_for(data), config, error_kind)
             groups += [split] * len(records)
             categories += [r.category for r in records]
             sources += [str(data)] * len(records)
     if not rows:
         raise ValueError(f"none of the splits {list(splits)} exist in {list(map(str, data_dirs))}")
+    if error_kind == "symmetry" and undeclared:
+        print(f"confidence_data: {undeclared} of {len(rows)} records declare no view_symmetry and are scored as not "
+              "symmetric (regenerate synthetic data made before the symmetry records)", file=sys.stderr)
     return {"features": np.stack([r[0] for r in rows]), "errors": np.array([r[1] for r in rows]),
             "error_vectors": np.stack([r[2] for r in rows]), "status": np.array([r[3] for r in rows]),
+            "plain_errors": np.array([r[4] for r in rows]), "sym_errors": np.array([r[5] for r in rows]),
+            "error_kind": np.array(error_kind),
             "group": np.array(groups), "category": np.array(categories), "source": np.array(sources),
             "feature_names": np.array(FEATURE_NAMES)}
 
@@ -112,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads")
     p.add_argument("--batch-size", type=int, default=32, help="crops per inference call")
     p.add_argument("--threshold", type=float, default=0.05, help="starmap peak threshold (the node's default)")
+    p.add_argument("--error", choices=ERROR_KINDS, default="symmetry",
+                   help="calibration target: the symmetry-aware error (default; needs records with view_symmetry) "
+                        "or the plain geodesic error")
     p.add_argument("--max-objects", type=int, default=None, help="read only the first N objects per split")
     return p
 
@@ -135,7 +165,7 @@ def main(argv=None) -> int:
         return resolve_templates(argparse.Namespace(templates=None, data=data), session.spec)[0]
 
     try:
-        arrays = collect(runner, args.data, args.split, templates_for, config, args.max_objects)
+        arrays = collect(runner, args.data, args.split, templates_for, config, args.max_objects, args.error)
     except ValueError as error:
         print(f"confidence_data: {error}", file=sys.stderr)
         return 2

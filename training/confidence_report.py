@@ -53,6 +53,11 @@ def _groups(info: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
     return [(name.replace("group:", ""), m) for name, m in info["metrics"].items() if isinstance(m, dict)]
 
 
+def confidence_error_words(kind: str | None) -> str:
+    """How a card names the confidence's error: "symmetry" (training.confidence_data's default) or plain."""
+    return "symmetry-aware orientation error" if kind == "symmetry" else "orientation error"
+
+
 def confidence_lines(info: dict[str, Any] | None) -> list[str]:
     """Markdown lines of the section (empty without a confidence model)."""
     if not info:
@@ -67,7 +72,8 @@ def confidence_lines(info: dict[str, Any] | None) -> list[str]:
         rows.append([label, str(m["n"]), _f(m["positive_rate"]), _f(m["ece"]), _f(m["auroc"]),
                      _f(acc.get("0.5")), _f(acc.get("0.8")), _f(acc.get("1.0")), f"{_f(traces[0])} / {_f(traces[1])}"])
     return ["## Confidence", "",
-            f"Orientation confidence `{info['path']}`: P(rotation error < 30 deg), logistic regression on "
+            f"Orientation confidence `{info['path']}`: P({confidence_error_words(info.get('error'))} < 30 deg), "
+            "logistic regression on "
             f"{info.get('n_train', '?')} objects, isotonic calibration and covariance on {info.get('n_calib', '?')}; "
             f"figures on its held-out objects (role `{info['metrics'].get('evaluated_on', '?')}`, one row per data "
             "split) "

@@ -125,6 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gain", type=float, default=FilterConfig.gain, help="filter gain per confidence-1 frame")
     p.add_argument("--gate-deg", type=float, default=math.degrees(FilterConfig.gate_angle),
                    help="filter gate in degrees (larger jumps are held back)")
+    p.add_argument("--follow-deg", type=float, default=math.degrees(FilterConfig.follow_angle or 0.0),
+                   help="innovation (degrees) at which the gain reaches 1 (default: the filter's; 0 = off, the fixed "
+                        "gain)")
     p.add_argument("--jump-frames", type=int, default=FilterConfig.jump_frames,
                    help="consistent held-back frames after which a jump is accepted")
     p.add_argument("--min-confidence", type=float, default=0.0, help="hide estimates below this confidence")
@@ -141,7 +144,8 @@ def main(argv=None) -> int:
     model_path = resolve_model_path(args.model)
     try:
         filter_config = FilterConfig(gain=args.gain, gate_angle=math.radians(args.gate_deg),
-                                     jump_frames=args.jump_frames)
+                                     jump_frames=args.jump_frames,
+                                     follow_angle=math.radians(args.follow_deg) or None)
         configs = [SequenceConfig(kind=k, frames=args.frames, rate=args.rate, arc_deg=args.arc_deg,
                                   turn_deg=args.turn_deg, seed=s) for k in args.kinds for s in args.seeds]
     except ValueError as error:

@@ -41,12 +41,37 @@ def _sha256(path: str) -> str:
     return digest.hexdigest()
 
 
+EMBEDDED_CONFIDENCE = "### Confidence"  # an evaluation report's confidence section, demoted into the card
+
+
+def _heading_level(line: str) -> int:
+    return len(line) - len(line.lstrip("#")) if line.startswith("#") else 0
+
+
+def without_embedded_confidence(text: str) -> str:
+    """``text`` without the evaluation reports' confidence subsections: they show whichever confidence model sat
+    beside the ONNX file when it was evaluated (``make confidence`` refits it later), so the card keeps only its
+    own confidence section (``CONFIDENCE_HEADING``), written from the refit's reports."""
+    out, skipping = [], False
+    for line in text.split("\n"):
+        level = _heading_level(line)
+        if line.strip() == EMBEDDED_CONFIDENCE:
+            skipping = True
+            continue
+        if skipping and 0 < level <= 3:
+            skipping = False
+        if not skipping:
+            out.append(line)
+    return "\n".join(out)
+
+
 def _report_body(report_dir: str) -> str:
-    """report.md without its title line, headings demoted one level to nest under the card's sections."""
+    """report.md without its title line and its confidence section, headings demoted one level to nest under the
+    card's sections."""
     with open(os.path.join(report_dir, "report.md"), encoding="utf-8") as f:
         lines = f.read().splitlines()
     body = [("#" + line if line.startswith("#") else line) for line in lines[1:]]
-    return "\n".join(body).strip()
+    return without_embedded_confidence("\n".join(body)).strip()
 
 
 def _overall(report: dict[str, Any], split: str, key: str = "predicted/depth") -> dict[str, float] | None:
@@ -224,6 +249,7 @@ def confidence_card_lines(path: str) -> list[str]:
     error < 30 deg, ECE (10 equal-count bins), AUROC, Acc@pi/6 keeping the 50 % / 80 % most confident, and
     whether the split meets CONFIDENCE_AIM."""
     from starmap_ros.core.tables import markdown_table
+    from training.confidence_report import confidence_error_words
 
     metrics = confidence_metrics(path)
     rows = []
@@ -231,14 +257,19 @@ def confidence_card_lines(path: str) -> list[str]:
         if not isinstance(m, dict):
             continue
         acc = m.get("acc_at_coverage", {})
+        plain = m.get("plain_label", {})
         rows.append([name.replace("group:", ""), str(m.get("n", "-")), _number(m.get("positive_rate")),
                      _number(m.get("ece")), _number(m.get("auroc")), _number(acc.get("0.5")),
-                     _number(acc.get("0.8")), _number(acc.get("1.0")), _confidence_aim_met(m)])
+                     _number(acc.get("0.8")), _number(acc.get("1.0")), _confidence_aim_met(m),
+                     f"{_number(plain.get('positive_rate'))} / {_number(plain.get('auroc'))}"])
     header = ["objects", "n", "error < 30 deg", "ECE", "AUROC", "Acc@pi/6 at 50 %", "at 80 %", "at 100 %",
-              f"aim (AUROC >= {CONFIDENCE_AIM['auroc']}, ECE <= {CONFIDENCE_AIM['ece']})"]
+              f"aim (AUROC >= {CONFIDENCE_AIM['auroc']}, ECE <= {CONFIDENCE_AIM['ece']})",
+              "plain error < 30 deg / AUROC"]
     return [f"`{path}` (held-out objects, role `{metrics.get('evaluated_on', '?')}`, one row per data split). "
-            "The confidence is P(orientation error < 30 deg); ECE over 10 equal-count bins; Acc@pi/6 at x % keeps "
-            "the x % most confident objects.", "", *markdown_table(header, rows)]
+            f"The confidence is P({confidence_error_words(metrics.get('error'))} < 30 deg); ECE over 10 equal-count "
+            "bins; Acc@pi/6 at x % keeps the x % most confident objects; the last column scores the same "
+            "confidence against the plain geodesic error.", "", *markdown_table(header, rows)]
+
 
 
 def build_card(args: argparse.Namespace) -> str:
@@ -302,7 +333,7 @@ def confidence_section(paths: list[str]) -> list[str]:
 def update_confidence(card_path: str, paths: list[str]) -> None:
     """Replace (or add, before the limitations) the confidence section of an existing card, leaving the rest
     as ``make model`` wrote it (the confidence is fitted later and more often than the model is trained)."""
-    text = open(card_path, encoding="utf-8").read()
+    text = without_embedded_confidence(open(card_path, encoding="utf-8").read())
     section = "\n".join(confidence_section(paths))
     if CONFIDENCE_HEADING in text:
         start = text.index(CONFIDENCE_HEADING)

@@ -14,6 +14,10 @@ the figure is the median milliseconds per crop. Accuracy: the depth solver's ove
 MedErr (degrees), symmetry-aware and plain, per split. The choice: the model with the best symmetry-aware test
 Acc@pi/6 among those costing at most ``--max-cost`` times the reference per crop. Written to ``--out``:
 ``model_table.md`` and ``model_table.json``.
+
+``--baseline NAME=REPORT[,REPORT...]`` adds accuracy-only rows for a model the node does not run (the viewpoint
+classifier of ``training.evaluate_classifier``, the paper's peer baseline: torch, not exported): its report's
+single rotation key is read in place of "predicted/depth", it gets no ONNX latency and is never chosen.
 """
 
 from __future__ import annotations
@@ -51,6 +55,15 @@ def parse_candidate(text: str) -> Candidate:
     return Candidate(name, model, tuple(r for r in reports.split(",") if r))
 
 
+def parse_baseline(text: str) -> tuple[str, tuple[str, ...]]:
+    """``NAME=REPORT[,REPORT...]`` -> (name, report folders); ValueError naming the expected form."""
+    name, _, reports = text.partition("=")
+    folders = tuple(r for r in reports.split(",") if r)
+    if not name or not folders:
+        raise ValueError(f"--baseline {text!r}: expected NAME=REPORT_DIR[,REPORT_DIR...]")
+    return name, folders
+
+
 def merged_splits(reports: tuple[str, ...]) -> dict[str, dict]:
     """Split name -> that split's report entry, from every folder's report.json (a later folder wins)."""
     splits: dict[str, dict] = {}
@@ -68,7 +81,9 @@ def split_figures(entry: dict) -> dict[str, float]:
     """Plain and symmetry-aware overall figures of one split's report entry (NaN where absent)."""
     out = {}
     for prefix, block in (("", "rotation"), ("sym_", "rotation_sym")):
-        overall = entry.get(block, {}).get(KEY, {}).get("overall", {})
+        tables = entry.get(block, {})
+        key = KEY if KEY in tables or len(tables) != 1 else next(iter(tables))  # a baseline's one key
+        overall = tables.get(key, {}).get("overall", {})
         for metric in ("acc_pi6", "acc_pi18", "med_err_deg"):
             out[prefix + metric] = float(overall.get(metric, float("nan")))
     out["n"] = int(entry.get("n", 0))
@@ -95,7 +110,8 @@ def interleaved_latency_ms(models: dict[str, str], runs: int, threads: int) -> d
 def choose(rows: list[dict], reference: str, max_cost: float) -> str | None:
     """The most accurate row (symmetry-aware test Acc@pi/6) costing at most ``max_cost`` x the reference."""
     ref_ms = next(r["ms_per_crop"] for r in rows if r["name"] == reference)
-    eligible = [r for r in rows if r["ms_per_crop"] <= max_cost * ref_ms and "test" in r["splits"]]
+    eligible = [r for r in rows if r["ms_per_crop"] is not None and r["ms_per_crop"] <= max_cost * ref_ms
+                and "test" in r["splits"]]
     if not eligible:
         return None
     return max(eligible, key=lambda r: r["splits"]["test"]["sym_acc_pi6"])["name"]
@@ -108,7 +124,9 @@ def render(rows: list[dict], reference: str, max_cost: float, chosen: str | None
     header += ["test sym Acc@pi/18", "chosen"]
     body = []
     for r in rows:
-        line = [r["name"], f"{r['ms_per_crop']:.2f}", f"{r['cost']:.2f}"]
+        timed = r["ms_per_crop"] is not None
+        line = [r["name"] + ("" if timed else " (baseline, not for the node)"),
+                f"{r['ms_per_crop']:.2f}" if timed else "-", f"{r['cost']:.2f}" if timed else "-"]
         for split in SPLITS:
             f = r["splits"].get(split)
             line += ["-", "-"] if f is None else [f"{f['sym_acc_pi6']:.3f} ({f['acc_pi6']:.3f})",
@@ -127,6 +145,8 @@ def render(rows: list[dict], reference: str, max_cost: float, chosen: str | None
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m training.model_table", description=__doc__.split("\n\n")[0])
     p.add_argument("--model", action="append", required=True, help="NAME=MODEL.onnx:REPORT_DIR[,REPORT_DIR...]")
+    p.add_argument("--baseline", action="append", default=[],
+                   help="NAME=REPORT_DIR[,REPORT_DIR...]: an accuracy-only row (training.evaluate_classifier reports)")
     p.add_argument("--reference", required=True, help="NAME of the row the cost is relative to (today's model)")
     p.add_argument("--max-cost", type=float, default=4.0, help="largest allowed cost per crop over the reference")
     p.add_argument("--runs", type=int, default=200, help="interleaved timing rounds")
@@ -135,6 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         candidates = [parse_candidate(text) for text in args.model]
+        baselines = [parse_baseline(text) for text in args.baseline]
     except ValueError as error:
         print(f"model_table: {error}", file=sys.stderr)
         return 2
@@ -146,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
              "cost": latency[c.name] / latency[args.reference],
              "splits": {s: split_figures(e) for s, e in merged_splits(c.reports).items() if s in SPLITS}}
             for c in candidates]
+    rows += [{"name": name, "model": None, "ms_per_crop": None, "cost": None,
+              "splits": {s: split_figures(e) for s, e in merged_splits(reports).items() if s in SPLITS}}
+             for name, reports in baselines]
     chosen = choose(rows, args.reference, args.max_cost)
     os.makedirs(args.out, exist_ok=True)
     result = {"rows": rows, "reference": args.reference, "max_cost": args.max_cost, "chosen": chosen,

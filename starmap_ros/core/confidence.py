@@ -3,7 +3,8 @@
 ``confidence_features`` turns what the pipeline already has for one object (canonical points, view-frame points,
 peak scores, the solver's residual and scale, the box) into a fixed-order vector named by ``FEATURE_NAMES``.
 ``ConfidenceModel`` maps that vector to the probability that the orientation error is below ``max_error``
-(30 degrees) through standardisation, a logistic regression and an optional isotonic table, and to a rotation
+(30 degrees) through standardisation, a logistic regression (plus an optional per-category logit offset: the
+detector's class is a prior, some categories are harder) and an optional isotonic table, and to a rotation
 covariance (3, 3) in the optical frame: the expected outer product of the error rotation vector
 ``so3_log(R_true @ R_pred^T)`` (rad^2, axes of the optical frame, the ROS pose-covariance convention),
 tabulated against the calibrated probability. The model is plain JSON (``to_json`` / ``from_json``); the fit
@@ -27,7 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros.core.geometry import rot_z
+from starmap_ros.core.geometry import rot_z, rotation_error, similarity_transform
+from starmap_ros.core.viewpoint import solve_pnp_points
 
 FORMAT = "starmap_confidence"
 VERSION = 1
@@ -45,6 +47,7 @@ FEATURE_NAMES = (
     "up_flip_gap",             # residual at R @ rot_z(pi) (front/back flip) minus the best residual, crop-side
     "box_size_px",             # longer side of the detection box, image pixels
     "log_box_size_px",
+    "depth_pnp_angle",         # radians between the depth (3D) solution and the 2D (pnp) one of the same points
 )
 DEFAULT_MAX_ERROR = math.pi / 6.0
 
@@ -126,8 +129,24 @@ def confidence_features(canview, points_view, scores, box_xyxy, rotation, residu
         "num_keypoints": float(len(w)), "keypoint_spread": spread, "scale": float(scale),
         "half_turn_gap": half_turn - best, "half_turn_ratio": best / half_turn if half_turn > 1e-12 else 1.0,
         "up_flip_gap": flip - best, "box_size_px": box_size, "log_box_size_px": math.log(box_size),
+        "depth_pnp_angle": depth_pnp_angle(canview, points_view, scores),
     }
     return np.array([named[name] for name in FEATURE_NAMES])
+
+
+def depth_pnp_angle(canview, points_view, scores) -> float:
+    """Angle (radians) between the rotation fitted to the 3D view points (the depth solver's) and the one fitted
+    to their image-plane part alone (the pnp solver's): where the regressed depth disagrees with what the 2D
+    layout of the keypoints implies, one of them is wrong. pi when the 2D fit is degenerate."""
+    q = np.asarray(canview, dtype=np.float64)
+    p = np.asarray(points_view, dtype=np.float64)
+    w = np.asarray(scores, dtype=np.float64)
+    _, rotation_3d, _ = similarity_transform(q, p, w)
+    try:
+        rotation_2d = solve_pnp_points(q, p[:, :2], w).rotation
+    except ValueError:
+        return math.pi
+    return float(rotation_error(rotation_3d, rotation_2d))
 
 
 def view_points_from_image(keypoints_xy, depth, transform) -> np.ndarray:
@@ -178,7 +197,9 @@ class ConfidenceModel:
     regression on the standardised features; isotonic_x, isotonic_y (K,): optional calibration of the logistic
     probability (piecewise linear, non-decreasing; empty = none); covariance_confidence (B,) increasing
     calibrated probabilities with covariance_matrices (B, 3, 3) rad^2 (optical frame) interpolated between them;
-    max_error: radians, the error bound the probability refers to; info: fit metrics (not used to predict)."""
+    max_error: radians, the error bound the probability refers to; category_offsets: category name -> logit
+    offset (a per-category prior, centred so that a category it does not name gets the average one, 0);
+    info: fit metrics (not used to predict)."""
 
     feature_names: tuple[str, ...]
     mean: np.ndarray
@@ -191,6 +212,7 @@ class ConfidenceModel:
     isotonic_y: np.ndarray = field(default_factory=lambda: np.zeros(0))
     max_error: float = DEFAULT_MAX_ERROR
     info: dict = field(default_factory=dict, compare=False)
+    category_offsets: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         f = len(self.feature_names)
@@ -201,6 +223,7 @@ class ConfidenceModel:
             arr.flags.writeable = False
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "feature_names", tuple(str(n) for n in self.feature_names))
+        object.__setattr__(self, "category_offsets", {str(k): float(v) for k, v in self.category_offsets.items()})
         problems = [
             (all(arrays[k].shape == (f,) for k in ("mean", "std", "weights")),
              f"mean, std and weights must each have {f} values (one per feature)"),
@@ -219,7 +242,8 @@ class ConfidenceModel:
         for ok, message in problems:
             if not ok:
                 raise ValueError(f"ConfidenceModel: {message}")
-        if not all(np.all(np.isfinite(a)) for a in arrays.values()):
+        if not all(np.all(np.isfinite(a)) for a in arrays.values()) or not all(
+                math.isfinite(v) for v in self.category_offsets.values()):
             raise ValueError("ConfidenceModel: every number must be finite")
         for m in arrays["covariance_matrices"]:
             if not np.allclose(m, m.T, atol=1e-12) or np.linalg.eigvalsh(m)[0] < -1e-12:
@@ -243,16 +267,30 @@ class ConfidenceModel:
                              f"({', '.join(self.feature_names)}); got shape {x.shape}")
         return x
 
-    def logistic_probability(self, features) -> np.ndarray | float:
-        """The uncalibrated logistic probability, (N,) or a float; NaN where a feature is not finite."""
+    def offsets(self, categories, n: int) -> np.ndarray | float:
+        """Logit offsets (n,) of the objects' categories (None, or a name / a sequence of n names); 0 for a
+        category the model does not name (a novel one) and for None."""
+        if categories is None:
+            return 0.0
+        names = [categories] if isinstance(categories, str) else list(categories)
+        if len(names) != n:
+            raise ValueError(f"ConfidenceModel: {len(names)} categories for {n} objects")
+        return np.array([self.category_offsets.get(str(c), 0.0) for c in names])
+
+    def logistic_probability(self, features, categories=None) -> np.ndarray | float:
+        """The uncalibrated logistic probability, (N,) or a float; NaN where a feature is not finite.
+        categories: None, one name (for (F,) features) or N names (``offsets``)."""
         x = self._check(features)
-        p = sigmoid(((x - self.mean) / self.std) @ self.weights + self.bias)
+        z = ((x - self.mean) / self.std) @ self.weights + self.bias
+        if categories is not None:
+            z = z + np.reshape(self.offsets(categories, int(np.size(z))), np.shape(z))
+        p = sigmoid(z)
         return float(p) if np.ndim(p) == 0 else p
 
-    def predict(self, features) -> np.ndarray | float:
+    def predict(self, features, categories=None) -> np.ndarray | float:
         """Probability in [0, 1] that the rotation error is below ``max_error``: a float for (F,) features,
-        (N,) for (N, F). NaN where a feature is not finite."""
-        p = np.asarray(self.logistic_probability(features), dtype=np.float64)
+        (N,) for (N, F); categories as for ``logistic_probability``. NaN where a feature is not finite."""
+        p = np.asarray(self.logistic_probability(features, categories), dtype=np.float64)
         if len(self.isotonic_x):
             p = np.where(np.isfinite(p), np.interp(p, self.isotonic_x, self.isotonic_y), np.nan)
         return float(p) if p.ndim == 0 else p
@@ -268,9 +306,9 @@ class ConfidenceModel:
         t = float(np.clip((p - c[k]) / (c[k + 1] - c[k]), 0.0, 1.0))
         return _psd_project((1 - t) * self.covariance_matrices[k] + t * self.covariance_matrices[k + 1])
 
-    def assess(self, features) -> tuple[float, np.ndarray]:
-        """(probability, covariance (3, 3)) of one object's features (F,)."""
-        p = float(self.predict(np.asarray(features).reshape(-1)))
+    def assess(self, features, category: str | None = None) -> tuple[float, np.ndarray]:
+        """(probability, covariance (3, 3)) of one object's features (F,) and category name (None: no prior)."""
+        p = float(self.predict(np.asarray(features).reshape(-1), category))
         return p, self.rotation_covariance(p)
 
     def to_json(self) -> dict:
@@ -278,7 +316,8 @@ class ConfidenceModel:
         return {"format": FORMAT, "version": VERSION, "feature_names": list(self.feature_names),
                 "max_error_rad": self.max_error,
                 "standardize": {"mean": self.mean.tolist(), "std": self.std.tolist()},
-                "logistic": {"weights": self.weights.tolist(), "bias": self.bias},
+                "logistic": {"weights": self.weights.tolist(), "bias": self.bias,
+                             "category_offsets": dict(sorted(self.category_offsets.items()))},
                 "isotonic": {"x": self.isotonic_x.tolist(), "y": self.isotonic_y.tolist()},
                 "covariance": {"confidence": self.covariance_confidence.tolist(),
                                "matrices": self.covariance_matrices.tolist()},
@@ -301,7 +340,7 @@ class ConfidenceModel:
                        float(obj["logistic"]["bias"]), obj["covariance"]["confidence"],
                        obj["covariance"]["matrices"], obj.get("isotonic", {}).get("x", []),
                        obj.get("isotonic", {}).get("y", []), float(obj.get("max_error_rad", DEFAULT_MAX_ERROR)),
-                       dict(obj.get("info", {})))
+                       dict(obj.get("info", {})), dict(obj["logistic"].get("category_offsets", {})))
         except (KeyError, TypeError) as error:
             raise ValueError(f"confidence model JSON is missing or mistypes a field: {error}") from error
 

@@ -8,6 +8,12 @@ on the rotation group; it does not depend on the frame the rotations are written
 the object really turned and the state jumps to the latest one. ``base_gain`` is ``FilterConfig.gain`` or, with
 a time constant, ``1 - exp(-dt / time_constant_s)`` from the stamps, so the smoothing is the same at any rate.
 
+Following motion: an exponential average lags a steady turn by (1 - k) / k of a frame's motion. With
+``follow_angle`` set, the gain rises toward 1 with the innovation angle theta (state to measurement),
+``k + (1 - k) * c * min(1, (theta / follow_angle)^2)`` (c: the confidence, k = base_gain * c): small
+innovations (noise, a few degrees) are smoothed almost as before, large consistent ones (motion) are followed,
+as adaptive low-pass filters for pointing devices do.
+
 Symmetric objects: an ``equivalents`` callable (rotation -> rotations equivalent under the object's symmetry)
 lets the filter compare the state with the closest equivalent of each measurement; without one there is none.
 """
@@ -32,6 +38,7 @@ class FilterConfig:
     gain: fraction of the way toward a confidence-1 measurement per update, in (0, 1] (1 = no smoothing);
     time_constant_s: if set (> 0 s), replaces ``gain`` by 1 - exp(-dt / time_constant_s) with dt from the stamps;
     gate_angle: radians, measurements further than this from the state are held back as outliers;
+    follow_angle: radians or None (off); the innovation at which the gain reaches 1 (module docstring);
     jump_frames: consecutive held-back, mutually consistent measurements after which the jump is accepted (>= 1);
     track_timeout: seconds without a detection after which a track is dropped;
     min_iou: box overlap (intersection over union) needed to match a detection without id to a track, in (0, 1].
@@ -42,6 +49,10 @@ class FilterConfig:
     gain: float = 0.5
     time_constant_s: float | None = None
     gate_angle: float = math.radians(30.0)
+    # 12 deg: on the tuning seeds 0-2 (training.filter_eval, lite0_128 model) the fixed gain raised the turning
+    # object's MedErr 11.8 -> 14.2 deg; following from 12 deg gave 13.2 with the jitter still cut 2.3x (turn)
+    # and 5.7x (orbit); 8 deg cut the turn's jitter only 1.8x, 15-20 deg raised MedErr to 13.5-13.7
+    follow_angle: float | None = math.radians(12.0)
     jump_frames: int = 3
     track_timeout: float = 1.0
     min_iou: float = 0.3
@@ -53,6 +64,8 @@ class FilterConfig:
              "time_constant_s must be > 0 seconds or None (use gain)"),
             (math.isfinite(self.gate_angle) and 0.0 < self.gate_angle <= math.pi,
              "gate_angle must be in (0, pi] radians"),
+            (self.follow_angle is None or (math.isfinite(self.follow_angle) and self.follow_angle > 0),
+             "follow_angle must be > 0 radians or None (off)"),
             (int(self.jump_frames) == self.jump_frames and self.jump_frames >= 1,
              "jump_frames must be an integer >= 1"),
             (math.isfinite(self.track_timeout) and self.track_timeout > 0, "track_timeout must be > 0 seconds"),
@@ -106,11 +119,13 @@ class OrientationFilter:
         weight = 1.0 if confidence is None or not math.isfinite(confidence) else min(max(confidence, 0.0), 1.0)
         if self.rotation is None:
             self.rotation = measurement.copy()
-        elif rotation_error(self.rotation, measurement) > self.config.gate_angle:
+        elif (innovation := rotation_error(self.rotation, measurement)) > self.config.gate_angle:
             self._hold_back(measurement)
         else:
             self.gated_frames, self._last_gated = 0, None
             step = self._base_gain(stamp_ns) * weight
+            if self.config.follow_angle is not None:  # weighted too: a confidence-0 measurement never moves it
+                step += (1.0 - step) * weight * min(1.0, (innovation / self.config.follow_angle) ** 2)
             if step > 0:
                 self.rotation = self.rotation @ so3_exp(step * so3_log(self.rotation.T @ measurement))
         if stamp_ns is not None:

@@ -113,6 +113,20 @@ def symmetry_aware_error(rotation_pred: np.ndarray, rotation_gt: np.ndarray, sym
     return min(rotation_error(rotation_pred, r) for r in equivalent_rotations(rotation_gt, symmetry))
 
 
+def nearest_equivalent(rotation_pred: np.ndarray, rotation_gt: np.ndarray, symmetry: Symmetry) -> np.ndarray:
+    """The equivalent (3, 3) of the ground truth ``rotation_gt`` nearest to ``rotation_pred`` (both canonical ->
+    view or canonical -> optical): its geodesic error to the prediction is ``symmetry_aware_error``.
+
+    Continuous: ``gt @ rot_z(phi)`` maximises tr(pred^T gt rot_z(phi)) = (M00 + M11) cos phi + (M01 - M10) sin phi
+    + M22 with M = pred^T gt, at phi = atan2(M01 - M10, M00 + M11); discrete: the closest of the k equivalents."""
+    pred = np.asarray(rotation_pred, dtype=np.float64)
+    if symmetry.kind == "continuous":
+        m = pred.T @ np.asarray(rotation_gt, dtype=np.float64)
+        return np.asarray(rotation_gt, dtype=np.float64) @ rot_z(math.atan2(m[0, 1] - m[1, 0], m[0, 0] + m[1, 1]))
+    candidates = equivalent_rotations(rotation_gt, symmetry)
+    return candidates[int(np.argmin([rotation_error(pred, c) for c in candidates]))]
+
+
 def _azimuth_offset(rotation: np.ndarray) -> float:
     """phi such that ``R @ rot_z(phi)`` brings the object's front (canonical -y) as close to the camera
     (view +z) as a turn about the canonical up axis can (the azimuth of the Pascal3D+ decomposition)."""

@@ -98,6 +98,14 @@ def _solve_pnp(canview: np.ndarray, points_2d: np.ndarray, weights: np.ndarray,
     return ViewpointSolution(rotation, scale, translation, _weighted_rms(residuals, weights), len(weights), "pnp")
 
 
+def solve_pnp_points(canview: np.ndarray, points_2d: np.ndarray, weights: np.ndarray) -> ViewpointSolution:
+    """The scaled-orthographic (2D) solution of canonical points (N, 3) against image-plane points (N, 2) of the
+    view frame (crop-side units), weights (N,) > 0: the "pnp" method without a ``Keypoints`` object. Raises
+    ValueError for degenerate (coincident or collinear) canonical points."""
+    return _solve_pnp(np.asarray(canview, dtype=np.float64), np.asarray(points_2d, dtype=np.float64),
+                      np.asarray(weights, dtype=np.float64))
+
+
 def _exp_so3(omega: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector (radians), Rodrigues' formula."""
     angle = float(np.linalg.norm(omega))

@@ -112,6 +112,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               limits=(1.0, 180.0)),
     ParamSpec("filter_jump_frames", _FILTER.jump_frames, "so3 filter: consecutive held-back, mutually consistent "
               "measurements after which the jump is accepted (the object really turned)", limits=(1, 1000)),
+    ParamSpec("filter_follow_deg", round(math.degrees(_FILTER.follow_angle or 0.0), 6), "so3 filter: degrees; the "
+              "filtered orientation follows a measurement this far away fully (the gain rises with the square of "
+              "the change, so motion is followed and noise smoothed); 0 = off, the fixed filter_gain",
+              limits=(0.0, 180.0)),
 )
 
 PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
@@ -179,6 +183,7 @@ class NodeSettings:
     filter_gain: float
     filter_gate_deg: float
     filter_jump_frames: int
+    filter_follow_deg: float
 
     @classmethod
     def from_values(cls, values: dict) -> NodeSettings:
@@ -215,7 +220,8 @@ class NodeSettings:
             temporal_filter=str(self.temporal_filter), min_confidence=float(self.min_confidence),
             filter=FilterConfig(gain=float(self.filter_gain), gate_angle=math.radians(float(self.filter_gate_deg)),
                                 jump_frames=int(self.filter_jump_frames), track_timeout=float(self.track_timeout),
-                                min_iou=_FILTER.min_iou))
+                                min_iou=_FILTER.min_iou,
+                                follow_angle=math.radians(float(self.filter_follow_deg)) or None))
 
     def model_file(self) -> Path:
         """The model file to load for ``precision`` (see the module docstring); FileNotFoundError naming the

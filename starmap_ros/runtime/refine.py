@@ -134,7 +134,7 @@ class FrameRefiner:
         features = object_confidence_features(obj)
         if features is None:
             return None, None
-        probability, covariance = self.model.assess(features)
+        probability, covariance = self.model.assess(features, obj.category)
         return (probability, covariance) if math.isfinite(probability) else (None, None)
 
     def _hidden(self, confidence: float | None) -> bool:

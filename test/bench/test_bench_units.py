@@ -126,3 +126,9 @@ def test_targets_and_markdown_of_a_results_dict():
     assert "| x | 1.00 | 1 | 10.00 [9.00 - 12.00] | 5.00 [4.50 - 6.00]" in markdown
     assert "not measured: bag tools absent" in markdown
     assert markdown.count("**MISS**") == 1 and np.isfinite(results["wall_s"])
+    assert "Trained models" not in markdown
+    results["model_table"] = {"path": "reports/model_table/model_table.md",
+                              "text": "# Accuracy and latency\n\n| model | ms/crop |\n| --- | --- |\n| a | 1.00 |\n"}
+    markdown = render_markdown(results)
+    assert "## Trained models: accuracy and latency" in markdown and "| a | 1.00 |" in markdown
+    assert "# Accuracy and latency\n" not in markdown  # the included file's own title is dropped

@@ -187,3 +187,18 @@ def test_model_validation():
         make_model(covariance_confidence=[0.5, 0.5, 0.9])
     with pytest.raises(ValueError, match="isotonic"):
         make_model(isotonic_x=[0.0, 1.0], isotonic_y=[0.9, 0.1])
+
+
+def test_depth_pnp_angle_is_zero_for_consistent_points_and_large_for_a_wrong_depth():
+    from starmap_ros.core.confidence import depth_pnp_angle
+    from starmap_ros.core.geometry import rotation_from_viewpoint
+
+    rng = np.random.default_rng(4)
+    canview = rng.uniform(-0.5, 0.5, (8, 3))
+    rotation = rotation_from_viewpoint(0.6, 0.4, 0.1)
+    view = 0.4 * canview @ rotation.T + np.array([0.5, 0.5, 0.0])
+    scores = rng.uniform(0.2, 1.0, 8)
+    assert depth_pnp_angle(canview, view, scores) < 1e-6
+    wrong = view.copy()
+    wrong[:, 2] = rng.uniform(-0.2, 0.2, 8)  # a regressed depth unrelated to the 2D layout
+    assert depth_pnp_angle(canview, wrong, scores) > np.radians(10.0)

@@ -43,7 +43,8 @@ def test_so3_exp_log_round_trip_and_angle():
 
 @pytest.mark.parametrize("bad", [dict(gain=0.0), dict(gain=1.5), dict(time_constant_s=0.0), dict(gate_angle=0.0),
                                  dict(gate_angle=4.0), dict(jump_frames=0), dict(jump_frames=2.5),
-                                 dict(track_timeout=0.0), dict(min_iou=0.0), dict(gain=float("nan"))])
+                                 dict(track_timeout=0.0), dict(min_iou=0.0), dict(gain=float("nan")),
+                                 dict(follow_angle=0.0), dict(follow_angle=float("inf"))])
 def test_config_validation(bad):
     with pytest.raises(ValueError, match="FilterConfig"):
         FilterConfig(**bad)
@@ -101,7 +102,7 @@ def test_confidence_weights_the_step():
     start = np.eye(3)
     target = g.rot_z(0.2)
     for confidence, expected in [(1.0, 0.25 * 0.2), (0.5, 0.125 * 0.2), (0.0, 0.0), (None, 0.25 * 0.2)]:
-        f = OrientationFilter(FilterConfig(gain=0.25))
+        f = OrientationFilter(FilterConfig(gain=0.25, follow_angle=None))  # the fixed gain alone
         f.update(start)
         out = f.update(target, confidence)
         assert g.rotation_error(out, start) == pytest.approx(expected, abs=1e-12)
@@ -109,7 +110,7 @@ def test_confidence_weights_the_step():
 
 
 def test_time_constant_gain_from_stamps():
-    f = OrientationFilter(FilterConfig(time_constant_s=0.5))
+    f = OrientationFilter(FilterConfig(time_constant_s=0.5, follow_angle=None))
     f.update(np.eye(3), stamp_ns=0)
     out = f.update(g.rot_x(0.1), stamp_ns=250_000_000)  # dt = 0.25 s
     assert g.rotation_error(out, np.eye(3)) == pytest.approx((1 - math.exp(-0.5)) * 0.1, abs=1e-12)
@@ -134,3 +135,21 @@ def test_rejects_bad_measurements():
     f.update(np.eye(3))
     f.reset()
     assert f.rotation is None
+
+
+def test_follow_angle_cuts_the_lag_of_a_steady_turn_and_still_smooths_noise():
+    rng = np.random.default_rng(7)
+    start, sigma = random_rotation(rng), math.radians(1.0)
+    truth = [start @ g.rot_z(math.radians(4.0) * i) for i in range(40)]  # 4 deg per frame about the object's z
+    noisy_in = [noisy(r, rng, sigma) for r in truth]
+    fixed = OrientationFilter(FilterConfig(gain=0.5, follow_angle=None))
+    follow = OrientationFilter(FilterConfig(gain=0.5, follow_angle=math.radians(10.0)))
+    lag = {name: np.median([g.rotation_error(f.update(m), t) for m, t in zip(noisy_in, truth)][10:])
+           for name, f in (("fixed", fixed), ("follow", follow))}
+    # the fixed gain lags a steady turn by (1 - k) / k frames of motion: 4 deg at k = 0.5
+    assert math.degrees(lag["fixed"]) == pytest.approx(4.0, abs=1.0) and lag["follow"] < 0.6 * lag["fixed"]
+    still = random_rotation(rng)
+    inputs = [noisy(still, rng, sigma) for _ in range(60)]
+    f = OrientationFilter(FilterConfig(gain=0.5, follow_angle=math.radians(10.0)))
+    outputs = [f.update(m) for m in inputs]
+    assert median_step(outputs) < median_step(inputs) / 2.0  # noise stays well below follow_angle: still smoothed

@@ -13,6 +13,7 @@ from starmap_ros.core.symmetry import (
     Symmetry,
     canonical_representative,
     equivalent_rotations,
+    nearest_equivalent,
     symmetry_aware_error,
     up_axis_angle,
 )
@@ -102,3 +103,22 @@ def test_paired_errors_side_by_side():
     assert np.isclose(aware[1], np.pi)  # no symmetry: the plain error
     assert np.isnan(plain[2]) and np.isnan(aware[2])
     assert aware[3] < 1e-9 < plain[3]  # a pure azimuth error under a continuous symmetry: up axes agree
+
+
+@pytest.mark.parametrize("text", ["none", "discrete:2", "discrete:4", "continuous"])
+def test_nearest_equivalent_is_an_equivalent_at_the_symmetry_aware_error(text):
+    symmetry = Symmetry.from_text(text)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        gt = rotation_from_viewpoint(*rng.uniform(-math.pi, math.pi, 3))
+        pred = gt @ rot_z(rng.uniform(-math.pi, math.pi)) @ rot_x(rng.normal(0.0, 0.3))
+        nearest = nearest_equivalent(pred, gt, symmetry)
+        assert rotation_error(pred, nearest) == pytest.approx(symmetry_aware_error(pred, gt, symmetry), abs=1e-9)
+        turn = gt.T @ nearest  # an equivalent is gt @ rot_z(phi): a pure turn about the canonical z axis
+        assert turn[2, 2] == pytest.approx(1.0, abs=1e-9)
+        if symmetry.kind == "none":
+            assert np.allclose(nearest, gt)
+        if symmetry.kind == "discrete":
+            phi = math.atan2(turn[1, 0], turn[0, 0])
+            steps = phi / (2.0 * math.pi / symmetry.order)
+            assert steps == pytest.approx(round(steps), abs=1e-9)

@@ -101,7 +101,7 @@ def test_min_confidence_hides_low_confidence_estimates():
 
 
 def test_so3_filter_replaces_the_orientation_and_keeps_the_raw_one():
-    config = RefineConfig(temporal_filter="so3", filter=FilterConfig(gain=0.5))
+    config = RefineConfig(temporal_filter="so3", filter=FilterConfig(gain=0.5, follow_angle=None))
     refiner = FrameRefiner(None, config)  # no model: every measurement has weight 1
     refiner.refine(frame_of([solved_object(0, BOX_A, BASE, 0.0)]), None, 0)
     turned = rot_z(math.radians(10.0)) @ BASE

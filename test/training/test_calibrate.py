@@ -57,7 +57,8 @@ def test_calibration_fit_recovers_a_known_probability_curve(tmp_path):
     assert np.all(np.diff(model.isotonic_y) >= 0) and model.info["calibrated_on"] == "calib"
     report, _, _ = cal.evaluate_model(model, data)
     assert report["evaluated_on"] == "test" and report["all"]["ece"] < 0.05 and report["all"]["auroc"] > 0.8
-    assert set(report) == {"evaluated_on", "all", "group:novel", "group:procedural"}
+    assert set(report) == {"evaluated_on", "error", "all", "group:novel", "group:procedural"}
+    assert report["error"] == "plain"  # no error_kind in the file: the plain geodesic error
 
 
 def test_isotonic_is_monotone_and_pools_violators():
@@ -159,3 +160,30 @@ def test_cli_measures_a_fitted_model_without_refitting(tmp_path, capsys):
     assert out.read_bytes() == before
     with pytest.raises(SystemExit):
         cal.main(["--features", str(tmp_path / "fit.npz")])  # neither --out nor --measure
+
+
+def test_category_offsets_recover_known_per_category_priors(tmp_path):
+    """Labels from a known curve plus a per-category logit offset: the fit finds the offsets (centred), an
+    unknown category gets the average prior, and a file without categories fits none."""
+    rng = np.random.default_rng(5)
+    n = 20000
+    true_offsets = {"easy": 1.5, "mid": 0.0, "hard": -1.5}
+    categories = rng.choice(list(true_offsets), size=n)
+    z = rng.normal(size=(n, F))
+    logit = z @ TRUE_W + TRUE_B + np.array([true_offsets[c] for c in categories])
+    good = rng.uniform(size=n) < 1.0 / (1.0 + np.exp(-logit))
+    angle = np.where(good, math.radians(10.0), math.radians(60.0))
+    data = cal.CalibrationData(z, angle, np.full(n, "train"), FEATURE_NAMES, category=categories)
+    model = cal.fit_confidence_model(data, l2=1e-6, isotonic=False)
+    centre = np.mean([true_offsets[c] for c in categories])
+    for name, value in true_offsets.items():
+        assert model.category_offsets[name] == pytest.approx(value - centre, abs=0.12)
+    assert model.info["category_prior"] is True
+    x = np.zeros(F)
+    assert model.predict(x, "easy") > model.predict(x, "hard")
+    assert model.predict(x, "never_seen") == pytest.approx(model.predict(x))  # average prior
+    assert ConfidenceModel.from_json(json.loads(json.dumps(model.to_json()))) == model  # offsets round-trip
+    plain = cal.fit_confidence_model(cal.CalibrationData(z, angle, np.full(n, "train"), FEATURE_NAMES))
+    assert plain.category_offsets == {} and plain.info["category_prior"] is False
+    with pytest.raises(ValueError, match="categories for"):
+        model.predict(np.zeros((2, F)), ["easy"])

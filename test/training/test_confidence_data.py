@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 import numpy as np
@@ -16,7 +17,7 @@ from training.calibrate import load_calibration_data
 from training.confidence_data import assign_roles, main
 from training.eval_objects import EvalConfig, evaluate_records
 from training.evaluate import PredictorRunner
-from training.records import read_records
+from training.records import read_records, write_records
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +41,7 @@ def test_rows_match_the_evaluation_and_roles_follow_the_splits(written):
     records = read_records(os.path.join(root, "val.jsonl")) + read_records(os.path.join(root, "test.jsonl"))
     figures = evaluate_records(PredictorRunner(session.spec, session.run), records, root,
                                load_templates(os.path.join(root, "templates.json")), EvalConfig(), progress=False)
-    expected = np.array([np.nan if f["errors"]["predicted/depth"] is None else f["errors"]["predicted/depth"]
+    expected = np.array([np.nan if f["sym_errors"]["predicted/depth"] is None else f["sym_errors"]["predicted/depth"]
                          for f in figures])
     np.testing.assert_allclose(arrays["errors"], expected, atol=1e-9, equal_nan=True)
     estimated = np.isfinite(arrays["errors"])
@@ -62,3 +63,34 @@ def test_assign_roles_is_seeded_and_keeps_other_splits_for_testing():
     roles = assign_roles(groups, ["val"], 0.3, seed=4)
     np.testing.assert_array_equal(roles, assign_roles(groups, ["val"], 0.3, seed=4))
     assert set(roles[1000:]) == {"test"} and 0.25 < np.mean(roles[:1000] == "calib") < 0.35
+
+
+def test_symmetric_views_are_scored_by_the_symmetry_aware_error(tmp_path):
+    """The fake box (8 corners of a cuboid) is 2-fold symmetric about z: declared so, its errors are the
+    evaluation's symmetry-aware ones, the plain ones are kept beside them, and --error plain restores them."""
+    root = make_fake_cache(str(tmp_path / "cache"), {"val": 6}, size=160, seed=2)
+    path = os.path.join(root, "val.jsonl")
+    records = [dataclasses.replace(r, extra={**r.extra, "view_symmetry": "discrete:2"}) for r in read_records(path)]
+    write_records(path, records)
+    model = str(resolve_model_path(""))
+    arrays = {}
+    for kind in ("symmetry", "plain"):
+        out = tmp_path / f"{kind}.npz"
+        assert main(["--model", model, "--data", root, "--split", "val", "--out", str(out), "--threads", "1",
+                     "--error", kind]) == 0
+        with np.load(out, allow_pickle=False) as npz:
+            arrays[kind] = {k: npz[k] for k in npz.files}
+    session = StarMapSession(model, threads=1)
+    figures = evaluate_records(PredictorRunner(session.spec, session.run), records, root,
+                               load_templates(os.path.join(root, "templates.json")), EvalConfig(), progress=False)
+    sym = np.array([np.nan if f["sym_errors"]["predicted/depth"] is None else f["sym_errors"]["predicted/depth"]
+                    for f in figures])
+    aware, plain = arrays["symmetry"], arrays["plain"]
+    assert str(aware["error_kind"]) == "symmetry" and str(plain["error_kind"]) == "plain"
+    np.testing.assert_allclose(aware["errors"], sym, atol=1e-9, equal_nan=True)
+    np.testing.assert_allclose(plain["errors"], aware["plain_errors"], atol=1e-9, equal_nan=True)
+    estimated = np.isfinite(aware["errors"])
+    assert estimated.sum() >= 3 and np.all(aware["errors"][estimated] <= plain["errors"][estimated] + 1e-9)
+    np.testing.assert_allclose(np.linalg.norm(aware["error_vectors"][estimated], axis=1), aware["errors"][estimated],
+                               atol=1e-6)
+    assert load_calibration_data(tmp_path / "symmetry.npz").error_kind == "symmetry"

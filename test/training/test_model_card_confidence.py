@@ -26,8 +26,8 @@ def test_confidence_table_has_a_row_per_split_with_the_figures(tmp_path, wrap):
     lines = confidence_card_lines(_report(tmp_path, wrap))
     rows = [line for line in lines if line.startswith("| ")][1:]  # after the header
     cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows[1:]]  # after the separator
-    assert cells == [["all", "10", "0.500", "0.040", "0.900", "0.800", "0.625", "0.500", "met"],
-                     ["novel", "4", "0.250", "0.200", "0.600", "0.500", "0.250", "0.250", "not met"]]
+    assert cells == [["all", "10", "0.500", "0.040", "0.900", "0.800", "0.625", "0.500", "met", "- / -"],
+                     ["novel", "4", "0.250", "0.200", "0.600", "0.500", "0.250", "0.250", "not met", "- / -"]]
     assert "role `test`" in lines[0]
 
 
@@ -42,11 +42,24 @@ def test_update_replaces_only_the_confidence_section(tmp_path):
     from training.model_card import main
 
     card = tmp_path / "MODEL_CARD.md"
-    card.write_text("# Card\n\n## Accuracy\n\nkept\n\n## Limitations\n\n- one\n")
+    card.write_text("# Card\n\n## Accuracy\n\nkept\n\n### Confidence\n\nstale | 0.868 |\n\n### INT8\n\nalso kept\n\n"
+                    "## Limitations\n\n- one\n")
     report = _report(tmp_path)
     assert main(["--update-confidence", str(card), "--confidence-report", report]) == 0
     first = card.read_text()
     assert first.index("## Accuracy") < first.index("## Orientation confidence") < first.index("## Limitations")
-    assert "kept" in first and "- one" in first and "| novel | 4 |" in first
+    assert "kept" in first and "also kept" in first and "- one" in first and "| novel | 4 |" in first
+    assert "stale" not in first and "### Confidence" not in first  # the evaluation's copy of an older fit is gone
     main(["--update-confidence", str(card), "--confidence-report", report])  # again: replaced, not added twice
     assert card.read_text() == first
+
+
+def test_the_table_scores_a_symmetry_aware_confidence_against_the_plain_error_too(tmp_path):
+    metrics = {"evaluated_on": "test", "error": "symmetry",
+               "all": {"n": 10, "positive_rate": 0.6, "ece": 0.04, "auroc": 0.9, "acc_at_coverage": {},
+                       "plain_label": {"positive_rate": 0.5, "auroc": 0.8}}}
+    path = tmp_path / "report.json"
+    path.write_text(json.dumps(metrics))
+    lines = confidence_card_lines(str(path))
+    assert "P(symmetry-aware orientation error < 30 deg)" in lines[0]
+    assert lines[-1].rstrip("| ").endswith("0.500 / 0.800")

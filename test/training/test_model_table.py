@@ -10,13 +10,13 @@ from test.runtime.tiny_model import build_tiny_model
 from training import model_table, val_curve
 
 
-def write_report(folder, splits: dict[str, tuple[float, float]]) -> str:
-    """report.json with split -> (plain, symmetry-aware) overall Acc@pi/6 of the depth solver."""
+def write_report(folder, splits: dict[str, tuple[float, float]], key: str = model_table.KEY) -> str:
+    """report.json with split -> (plain, symmetry-aware) overall Acc@pi/6 under ``key`` (the depth solver's)."""
     folder.mkdir(parents=True, exist_ok=True)
-    body = {s: {"n": 10, "rotation": {model_table.KEY: {"overall": {"acc_pi6": p, "acc_pi18": p / 2,
-                                                                    "med_err_deg": 40 - 10 * p}}},
-                "rotation_sym": {model_table.KEY: {"overall": {"acc_pi6": q, "acc_pi18": q / 2,
-                                                               "med_err_deg": 40 - 10 * q}}}}
+    body = {s: {"n": 10, "rotation": {key: {"overall": {"acc_pi6": p, "acc_pi18": p / 2,
+                                                        "med_err_deg": 40 - 10 * p}}},
+                "rotation_sym": {key: {"overall": {"acc_pi6": q, "acc_pi18": q / 2,
+                                                   "med_err_deg": 40 - 10 * q}}}}
             for s, (p, q) in splits.items()}
     (folder / "report.json").write_text(json.dumps({"splits": body}))
     return str(folder)
@@ -40,6 +40,22 @@ def test_table_measures_every_model_and_chooses_the_best_affordable(tmp_path, ca
     assert model_table.choose(result["rows"], "ref", rows["better"]["cost"] * 0.99) == "ref"
     assert model_table.main(args[:-4] + ["--model", f"x={small}"]) == 2
     assert "expected NAME=MODEL.onnx" in capsys.readouterr().err
+
+
+def test_a_baseline_row_has_accuracy_but_no_latency_and_is_never_chosen(tmp_path, capsys):
+    small = build_tiny_model(tmp_path / "small.onnx", input_size=32, output_size=8)
+    ref = write_report(tmp_path / "ref", {"test": (0.4, 0.5)})
+    classifier = write_report(tmp_path / "cls", {"test": (0.8, 0.9), "novel": (0.1, 0.2)}, key="predicted/classifier")
+    args = ["--out", str(tmp_path / "out"), "--runs", "3", "--threads", "1", "--reference", "ref",
+            "--model", f"ref={small}:{ref}", "--baseline", f"classifier={classifier}"]
+    assert model_table.main(args) == 0
+    result = json.loads((tmp_path / "out" / "model_table.json").read_text())
+    rows = {r["name"]: r for r in result["rows"]}
+    assert result["chosen"] == "ref" and rows["classifier"]["ms_per_crop"] is None
+    assert rows["classifier"]["splits"]["test"]["sym_acc_pi6"] == 0.9  # read under its own key
+    assert "classifier (baseline, not for the node) | - | - | 0.900 (0.800)" in capsys.readouterr().out
+    assert model_table.main(args[:-2] + ["--baseline", "classifier"]) == 2
+    assert "expected NAME=REPORT_DIR" in capsys.readouterr().err
 
 
 def test_missing_report_names_the_command(tmp_path):
