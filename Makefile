@@ -103,6 +103,11 @@ model: venv
 		--out reports/model_int8 --latency-runs 50 --no-progress
 	$(PY) -m training.evaluate --model $(MODEL) --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
 		--out reports/model_realmesh --latency-runs 0 --no-progress
+	$(MAKE) model-card
+## make model-card: the table, the validation curve and the card from the reports make model, model-reference and
+## classifier-eval wrote (no export or evaluation), then the confidence section from make confidence's reports.
+.PHONY: model-card
+model-card: venv
 	$(PY) -m training.model_table --out reports/model_table --reference cpu_small_v1 \
 		--model cpu_small_v1=$(REF).onnx:reports/ref_v1_realmesh,reports/ref_v1_fp32 \
 		--model cpu_small_v1_int8=$(REF)_int8.onnx:reports/ref_v1_int8 \
@@ -119,13 +124,17 @@ the cosine schedule ran out, so more of the same schedule will not reach the aim
 FlightGear meshes), a larger preset on a GPU, or a new run of the chain (--init-from) at a fresh learning rate." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \
-		--limitation "Rotationally symmetric objects (bottles, round tables, boxes) have no unique azimuth: the node \
-publishes one representative orientation and says which symmetry it assumed; the plain metric counts the other \
-equivalents as errors, the symmetry-aware one does not." \
+		--limitation "Rotationally symmetric objects (bottles, round tables, boxes) have no unique azimuth. This model \
+was exported without a symmetry table (training.export --symmetries), so the node publishes the estimate as solved \
+(symmetry none in its outputs), not one representative; the plain metric counts the other equivalents as errors, \
+the symmetry-aware one and the confidence (fitted on the symmetry-aware error) do not." \
 		--limitation "Without camera_info (or assumed_hfov_deg) the crop is affine and the rotation the crop's view-frame \
 rotation: objects far off the optical axis of a wide-angle camera carry an extra error of up to the off-axis angle. \
 With camera_info the perspective crop removes it (docs/perspective.md), but the model never saw wide-angle cameras \
 in training."
+	$(if $(wildcard reports/confidence/starmap_default_int8.json),$(PY) -m training.model_card --update-confidence \
+		starmap_ros/models/MODEL_CARD.md --confidence-report reports/confidence/starmap_default.json \
+		--confidence-report reports/confidence/starmap_default_int8.json,@echo "no confidence reports: run make confidence")
 
 ## make eval-wide: the shipped model on off-centre wide-angle synthetic scenes vs centred ones (docs/perspective.md).
 ## Three 600-object test sets with one seed: centred (the default generator), wide-angle centred (40-100 deg,

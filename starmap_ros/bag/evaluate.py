@@ -35,6 +35,7 @@ from starmap_ros.bag.storage import BagError
 from starmap_ros.bag.topics import DETECTION_ARRAY_TYPE, POINTCLOUD_TYPE, pointcloud_fields, select_detections_topic
 from starmap_ros.core import metrics
 from starmap_ros.core.geometry import matrix_from_quaternion, rotation_error
+from starmap_ros.core.symmetry import up_axis_angle
 from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
 from starmap_ros.ros.pointcloud import pointcloud2_to_structured
 from starmap_ros.runtime.input_gate import stamp_to_ns
@@ -240,10 +241,13 @@ def evaluate(predictions: dict, ground_truth: dict, alpha: float = PCK_ALPHA) ->
 
     Returns {"categories": {name: block}, "all": block, "mean": {...}, "unmatched": {...},
     "errors_deg": {name: [...]}} where a block has the ``metrics.rotation_metrics`` keys plus
-    pck_learned, pck_oracle (fractions), pck_total (visible keypoints), keypoints_per_object and the
+    pck_learned, pck_oracle (fractions), pck_total (visible keypoints), keypoints_per_object, up_med_err_deg
+    (median angle between the predicted and true canonical up axes, degrees: the tilt error, which a rotation
+    about the object's own up axis, such as a bottle turned by its symmetry, does not change) and the
     frame-to-frame jitter (``metrics.jitter_summary``: jitter_median_deg, jitter_mean_deg, jitter_pairs).
     """
     errors: dict[str, list[float]] = {}
+    up_errors: dict[str, list[float]] = {}
     pck_l: dict[str, list[int]] = {}
     pck_o: dict[str, list[int]] = {}
     kp_counts: dict[str, list[int]] = {}
@@ -256,6 +260,8 @@ def evaluate(predictions: dict, ground_truth: dict, alpha: float = PCK_ALPHA) ->
             err = float("nan") if pred is None or pred.rotation is None else rotation_error(pred.rotation,
                                                                                              gt.rotation)
             errors.setdefault(category, []).append(err)
+            up = float("nan") if pred is None or pred.rotation is None else up_axis_angle(pred.rotation, gt.rotation)
+            up_errors.setdefault(category, []).append(up)
         if pred is not None:
             kp_counts.setdefault(category, []).append(int(pred.keypoints_xy.shape[0]))
         size = _box_size(gt, pred)
@@ -273,10 +279,11 @@ def evaluate(predictions: dict, ground_truth: dict, alpha: float = PCK_ALPHA) ->
                 acc[1] += count
     jitter = jitter_by_category(predictions, ground_truth)
     categories = sorted(set(errors) | set(pck_l) | set(kp_counts))
-    blocks = {c: _block(errors.get(c, []), pck_l.get(c), pck_o.get(c), kp_counts.get(c, []), jitter.get(c, []))
-              for c in categories}
+    blocks = {c: _block(errors.get(c, []), pck_l.get(c), pck_o.get(c), kp_counts.get(c, []), jitter.get(c, []),
+                        up_errors.get(c, [])) for c in categories}
     everything = _block([e for v in errors.values() for e in v], _sum(pck_l.values()), _sum(pck_o.values()),
-                        [k for v in kp_counts.values() for k in v], [j for v in jitter.values() for j in v])
+                        [k for v in kp_counts.values() for k in v], [j for v in jitter.values() for j in v],
+                        [u for v in up_errors.values() for u in v])
     extra = sum(1 for k in predictions if k not in ground_truth)
     return {
         "categories": blocks,
@@ -296,8 +303,12 @@ def _sum(pairs) -> list[int] | None:
     return [sum(p[0] for p in pairs), sum(p[1] for p in pairs)] if pairs else None
 
 
-def _block(errors: list[float], pck_learned, pck_oracle, keypoint_counts: list[int], jitter) -> dict:
+def _block(errors: list[float], pck_learned, pck_oracle, keypoint_counts: list[int], jitter, up_errors=()) -> dict:
     block = metrics.rotation_metrics(np.asarray(errors, dtype=np.float64))
+    up = np.asarray(up_errors, dtype=np.float64)
+    # failures (NaN) count as pi, as in MedErr
+    block["up_med_err_deg"] = float(np.degrees(np.median(np.where(np.isfinite(up), up, np.pi)))) if up.size \
+        else float("nan")
     block["failure_rate"] = block["n_failed"] / block["n"] if block["n"] else float("nan")
     block["pck_learned"] = pck_learned[0] / pck_learned[1] if pck_learned and pck_learned[1] else float("nan")
     block["pck_oracle"] = pck_oracle[0] / pck_oracle[1] if pck_oracle and pck_oracle[1] else float("nan")

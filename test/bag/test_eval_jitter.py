@@ -90,3 +90,19 @@ def test_objects_are_followed_by_id_and_category_not_by_list_position():
         )
     jitter = ev.jitter_by_category(predictions, by_category)
     assert sorted(jitter) == ["a", "b"] and all(v.size == 0 for v in jitter.values())
+
+
+def test_up_axis_error_ignores_a_turn_about_the_objects_own_up_axis():
+    """A bottle turned by its symmetry (a half turn about its canonical z) is 180 deg off in the plain error but
+    0 in the up-axis (tilt) error; a tilt of 20 deg shows in both."""
+    truth = rot_x(0.5)
+    ground_truth, predictions = {}, {}
+    for index, predicted in enumerate([truth @ rot_z(math.pi), truth @ rot_x(math.radians(20.0))]):
+        gt, _ = _object(100, index, truth, category="bottle")
+        _, pred = _object(100, index, predicted, category="bottle")
+        ground_truth[(100, index)], predictions[(100, index)] = gt, pred
+    block = ev.evaluate(predictions, ground_truth)["categories"]["bottle"]
+    assert block["up_med_err_deg"] == pytest.approx(10.0, abs=1e-6)  # median of 0 and 20 deg
+    assert block["med_err_deg"] == pytest.approx(100.0, abs=1e-6)  # median of 180 and 20 deg
+    del predictions[(100, 1)]  # a missing estimate counts as pi, as in MedErr
+    assert ev.evaluate(predictions, ground_truth)["all"]["up_med_err_deg"] == pytest.approx(90.0, abs=1e-6)

@@ -64,7 +64,7 @@ def test_eval_matches_a_direct_computation(data, tmp_path):
     # One category: its mean over categories is that category's figure.
     assert result["mean"]["acc_pi6"] == got["acc_pi6"] and result["mean"]["med_err_deg"] == got["med_err_deg"]
     table = [line for line in (tmp_path / "rep" / "eval.md").read_text().splitlines() if line.startswith("| ")]
-    assert table[1] == "| --- " * 11 + "|" and {line.count("|") for line in table} == {12}
+    assert table[1] == "| --- " * 12 + "|" and {line.count("|") for line in table} == {13}
     assert table[-1].startswith("| **mean of categories** |")
 
 
