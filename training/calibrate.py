@@ -10,9 +10,10 @@ the report also score the confidence against the plain error (``plain_label``).
 
 Fit: standardisation and an L2 logistic regression (Newton / IRLS) on ``train`` for the label
 "error < max_error" (30 deg), with one indicator per ``category`` (N,) when the file has it (the category's logit
-offset, centred: a category the fit never saw, a novel one, gets the average); then, on ``calib`` (``train`` when there is none), an isotonic calibration of the
-logistic probability (pool adjacent violators) and the covariance table (equal-count bins of the calibrated
-probability, mean outer product of the error vectors per bin; without error vectors mean(angle^2) / 3 per axis).
+offset, centred: a category the fit never saw, a novel one, gets the average); then, on ``calib`` (``train``
+when there is none), an isotonic calibration of the logistic probability (pool adjacent violators) and the
+covariance table (equal-count bins of the calibrated probability, mean outer product of the error vectors per
+bin; without error vectors mean(angle^2) / 3 per axis).
 Metrics on ``test`` (else ``calib``, else ``train``; the report says which): expected calibration error over
 equal-count bins, AUROC (rank-based, ties at mid-rank), Acc@pi/6 of the most confident fraction of objects.
 

@@ -65,8 +65,8 @@ def _jitter(value) -> str:
 
 
 METRICS_HEADER = ("category", "objects", "failed", "MedErr (deg)", "Acc@pi/6 (%)", "Acc@pi/18 (%)",
-                  "up-axis MedErr (deg)", "jitter median (deg)", "MedErr w/o failures (deg)", "PCK@0.1 learned (%)", "PCK@0.1 oracle (%)",
-                  "keypoints/object")
+                  "up-axis MedErr (deg)", "jitter median (deg)", "MedErr w/o failures (deg)", "PCK@0.1 learned (%)",
+                  "PCK@0.1 oracle (%)", "keypoints/object")
 
 
 def metrics_table(result: dict) -> str:
@@ -74,8 +74,9 @@ def metrics_table(result: dict) -> str:
     rows = []
     for name, b in list(result["categories"].items()) + [("**all**", result["all"])]:
         rows.append([name or "(no class)", b["n"], b["n_failed"], _deg(b["med_err_deg"]), _pct(b["acc_pi6"]),
-                     _pct(b["acc_pi18"]), _deg(b.get("up_med_err_deg")), _jitter(b.get("jitter_median_deg")), _deg(b["med_err_deg_paper"]),
-                     _pct(b["pck_learned"]), _pct(b["pck_oracle"]), _deg(b["keypoints_per_object"])])
+                     _pct(b["acc_pi18"]), _deg(b.get("up_med_err_deg")), _jitter(b.get("jitter_median_deg")),
+                     _deg(b["med_err_deg_paper"]), _pct(b["pck_learned"]), _pct(b["pck_oracle"]),
+                     _deg(b["keypoints_per_object"])])
     m = result["mean"]
     rows.append(["**mean of categories**", "", "", _deg(m["med_err_deg"]), _pct(m["acc_pi6"]), _pct(m["acc_pi18"]),
                  "", "", "", _pct(m["pck_learned"]), _pct(m["pck_oracle"]), ""])
