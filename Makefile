@@ -115,6 +115,8 @@ model-card: venv
 		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
 		--baseline classifier_lite0_128=reports/classifier_realmesh,reports/classifier_fp32
 	$(PY) -m training.val_curve --run $(RUN) --out docs/val_curves.png
+	$(if $(wildcard $(CLASSIFIER_RUN)/val_log.csv),$(PY) -m training.val_curve --run $(RUN) --run $(CLASSIFIER_RUN) \
+		--out docs/val_curves_classifier.png,@echo "no $(CLASSIFIER_RUN): run make campaign-classifier")
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
@@ -122,6 +124,13 @@ model-card: venv
 2 CPU cores; its validation curve (docs/val_curves.png) levelled off near Acc@pi/6 0.50 in the last half hour as \
 the cosine schedule ran out, so more of the same schedule will not reach the aim: longer runs with more data (the \
 FlightGear meshes), a larger preset on a GPU, or a new run of the chain (--init-from) at a fresh learning rate." \
+		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder, data and 125-minute \
+budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), beats this model on every split \
+of the table above, most on precision (test Acc@pi/18 0.526 against 0.116): StarMap's orientation comes from peaks \
+on a 32 x 32 grid with canview and depth read at them and a similarity fit, each a source of error at this budget, \
+while the classifier regresses the angles from the pretrained global features. The synthetic categories share one \
+canonical frame (front -y, up z), which also lets it transfer to novel categories here. The node keeps StarMap \
+(keypoints, a category-agnostic 3D interface); the classifier is training-only." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \
 		--limitation "Rotationally symmetric objects (bottles, round tables, boxes) have no unique azimuth. This model \
