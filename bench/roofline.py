@@ -38,13 +38,37 @@ def _with_batch_one(model: onnx.ModelProto) -> onnx.ModelProto:
     return shape_inference.infer_shapes(fixed)
 
 
+def _constant_folded(path) -> onnx.ModelProto:
+    """The model after ONNX Runtime's basic optimisations (constant folding) with the batch fixed to 1: shapes
+    that depend on computed values (a "same" padding built from Shape / Concat nodes) become inferable."""
+    import onnxruntime as ort
+
+    with tempfile.TemporaryDirectory() as tmp:
+        options = ort.SessionOptions()
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_BASIC
+        options.optimized_model_filepath = str(Path(tmp) / "folded.onnx")
+        source = onnx.load(str(path), load_external_data=False)
+        for graph_input in source.graph.input:
+            dims = graph_input.type.tensor_type.shape.dim
+            if dims and dims[0].dim_param:
+                options.add_free_dimension_override_by_name(dims[0].dim_param, 1)
+        ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        return onnx.load(options.optimized_model_filepath)
+
+
 def onnx_gflop(path) -> float:
     """GFLOP of one crop through the ONNX model at ``path`` (Conv, MatMul and Gemm nodes; 2 FLOP per MAC).
 
     Weights may be initializers or come through DequantizeLinear nodes (QDQ models); their shapes are read
-    from the inferred value infos either way.
+    from the inferred value infos either way. Where shapes stay unknown, the model is constant-folded first.
     """
-    model = _with_batch_one(onnx.load(str(path), load_external_data=False))
+    try:
+        return _gflop(_with_batch_one(onnx.load(str(path), load_external_data=False)))
+    except ValueError:
+        return _gflop(_with_batch_one(_constant_folded(path)))
+
+
+def _gflop(model: onnx.ModelProto) -> float:
     shapes = {
         vi.name: _dims(vi)
         for vi in list(model.graph.value_info) + list(model.graph.output) + list(model.graph.input)

@@ -132,3 +132,12 @@ def test_targets_and_markdown_of_a_results_dict():
     markdown = render_markdown(results)
     assert "## Trained models: accuracy and latency" in markdown and "| a | 1.00 |" in markdown
     assert "# Accuracy and latency\n" not in markdown  # the included file's own title is dropped
+
+
+def test_gflop_of_the_shipped_model_with_computed_padding():
+    """The Lite0 encoder's "same" padding is computed in the graph (Shape / Concat): plain shape inference
+    leaves the stem's shapes unknown; the constant-folded fallback counts them (about 0.24 GFLOP at 128 px)."""
+    from bench.roofline import onnx_gflop
+    from starmap_ros.runtime.package_files import resolve_model_path
+
+    assert 0.2 < onnx_gflop(resolve_model_path("")) < 0.3
