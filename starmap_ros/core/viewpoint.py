@@ -51,9 +51,12 @@ def _solve_depth(canview: np.ndarray, points: np.ndarray, weights: np.ndarray) -
 
 def _skew(v: np.ndarray) -> np.ndarray:
     """(N, 3) vectors -> (N, 3, 3) cross-product matrices."""
-    z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
-                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+    # filled in place rather than stacked: this runs in every Gauss-Newton step of the per-object pnp fit
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
+    return out
 
 
 def _initial_pnp_block(q_c: np.ndarray, p_c: np.ndarray, w: np.ndarray) -> np.ndarray:
