@@ -164,20 +164,25 @@ eval-wide: venv
 	$(WIDE_EVAL) --data $(WIDE_DATA)/wide --crop affine --out $(WIDE_REPORTS)/wide_affine
 
 ## make confidence: the orientation-confidence models shipped beside the ONNX models (issue 17). Held-out renders
-## (seeds 11 and 12, never the training seed 0): the val splits fit (logistic, then isotonic + covariance, on all
-## of them), test and novel measure; figures per split in reports/confidence/ and in each JSON's info.metrics.
+## (seeds 11, 12 and 13, never the training seed 0): the val splits fit (logistic, then isotonic + covariance, on
+## all of them), the novel objects of seed 13 fit the unseen-category offset, test and novel (seed 11) measure;
+## figures per split in reports/confidence/ and in each JSON's info.metrics.
 .PHONY: confidence filter-eval
 CONF_DATA := data/confidence
 CONF_FIT := data/confidence_fit
+CONF_FIT_NOVEL := data/confidence_fit_novel
 confidence: venv
 	$(PY) -m training.synthetic.generate --out $(CONF_DATA) --train 0 --val 600 --test 600 --novel 400 \
 		--size 256 --seed 11 --workers 2
 	$(PY) -m training.synthetic.generate --out $(CONF_FIT) --train 0 --val 2400 --test 0 --novel 0 \
 		--size 256 --seed 12 --workers 2
+	$(PY) -m training.synthetic.generate --out $(CONF_FIT_NOVEL) --train 0 --val 0 --test 0 --novel 400 \
+		--size 256 --seed 13 --workers 2
 	mkdir -p reports/confidence
 	for m in starmap_default starmap_default_int8; do \
-		$(PY) -m training.confidence_data --model starmap_ros/models/$$m.onnx --data $(CONF_FIT) $(CONF_DATA) \
-			--split val test novel --fit-splits val --calib-fraction 0 --seed 0 --out $(CONF_DATA)/$$m.npz && \
+		$(PY) -m training.confidence_data --model starmap_ros/models/$$m.onnx \
+			--data $(CONF_FIT) $(CONF_FIT_NOVEL) $(CONF_DATA) --split val test novel --fit-splits val \
+			--fit-data $(CONF_FIT_NOVEL) --calib-fraction 0 --seed 0 --out $(CONF_DATA)/$$m.npz && \
 		$(PY) -m training.calibrate --features $(CONF_DATA)/$$m.npz --out starmap_ros/models/$$m.confidence.json \
 			--plot reports/confidence/$$m.png > reports/confidence/$$m.json || exit 1; \
 	done

@@ -10,10 +10,14 @@ the report also score the confidence against the plain error (``plain_label``).
 
 Fit: standardisation and an L2 logistic regression (Newton / IRLS) on ``train`` for the label
 "error < max_error" (30 deg), with one indicator per ``category`` (N,) when the file has it (the category's logit
-offset, centred: a category the fit never saw, a novel one, gets the average); then, on ``calib`` (``train``
-when there is none), an isotonic calibration of the logistic probability (pool adjacent violators) and the
-covariance table (equal-count bins of the calibrated probability, mean outer product of the error vectors per
-bin; without error vectors mean(angle^2) / 3 per axis).
+offset, centred: their mean is 0); then, on ``calib`` (``train`` when there is none), an isotonic calibration of
+the logistic probability (pool adjacent violators) and the covariance table (equal-count bins of the calibrated
+probability, mean outer product of the error vectors per bin; without error vectors mean(angle^2) / 3 per
+axis). ``train`` / ``calib`` objects of a ``group`` in ``UNSEEN_GROUPS`` (novel: categories the network never
+trained on) stay out of those fits: with the category prior they set the model's ``unseen_category_offset``,
+the logit offset that calibrates a category the fit never saw (a 1-D fit after the rest; without such objects
+it is 0, the average prior), and the test report scores such groups also with offsets fitted leaving the
+scored category out (``leave_one_category_out``), since the shipped offset saw the held-out objects' categories.
 Metrics on ``test`` (else ``calib``, else ``train``; the report says which): expected calibration error over
 equal-count bins, AUROC (rank-based, ties at mid-rank), Acc@pi/6 of the most confident fraction of objects.
 
@@ -33,6 +37,8 @@ import numpy as np
 
 from starmap_ros.core.confidence import DEFAULT_MAX_ERROR, FEATURE_NAMES, ConfidenceModel, sigmoid
 
+# groups (data splits) whose categories the network never trained on: they fit unseen_category_offset
+UNSEEN_GROUPS = ("novel", "realmesh_novel")
 COVERAGES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
 
@@ -256,7 +262,7 @@ def load_calibration_data(path) -> CalibrationData:
 def fit_category_offsets(z, labels, categories, l2: float) -> tuple[np.ndarray, float, dict[str, float]]:
     """Logistic fit of standardised features z (N, F) plus one indicator per category: (weights (F,), bias,
     category -> logit offset). The offsets are centred (count-weighted mean 0, the mean moved into the bias), so
-    a category the fit never saw gets the average prior."""
+    a category absent from the fit gets the average prior unless ``fit_unseen_offset`` sets one."""
     names = sorted(set(categories))
     onehot = np.stack([np.asarray(categories) == name for name in names], axis=1).astype(np.float64)
     weights, bias = fit_logistic(np.column_stack([z, onehot]), labels, l2)
@@ -265,10 +271,51 @@ def fit_category_offsets(z, labels, categories, l2: float) -> tuple[np.ndarray, 
     return weights[: z.shape[1]], bias + centre, {name: float(v - centre) for name, v in zip(names, raw)}
 
 
+def base_logits(model: ConfidenceModel, features) -> np.ndarray:
+    """(N,) logistic logits of features (N, F) without any category offset."""
+    return ((np.asarray(features, dtype=np.float64) - model.mean) / model.std) @ model.weights + model.bias
+
+
+def fit_unseen_offset(model: ConfidenceModel, features, labels, span: float = 6.0, steps: int = 601) -> float:
+    """The logit offset b that calibrates objects of categories the fit never saw: the minimum over a grid in
+    [-span, span] of the Brier score of the model's calibrated probability (isotonic of sigmoid(z + b), z the
+    logit without offsets) against labels (N,) bool (Brier, not log loss: the isotonic table may give 0 or 1)."""
+    z = base_logits(model, features)
+    y = np.asarray(labels, dtype=np.float64).reshape(-1)
+    grid = np.linspace(-span, span, steps)
+    p = sigmoid(z[None, :] + grid[:, None])
+    if len(model.isotonic_x):
+        p = np.interp(p, model.isotonic_x, model.isotonic_y)
+    return float(grid[np.argmin(np.mean((p - y) ** 2, axis=1))])
+
+
+def leave_one_category_out_offsets(model: ConfidenceModel, unseen: CalibrationData) -> dict[str, float]:
+    """Per category of the unseen-category fit objects: ``fit_unseen_offset`` on the other categories only, the
+    honest offset for scoring held-out objects of that category (the shipped offset saw it)."""
+    labels = unseen.errors < model.max_error
+    return {name: fit_unseen_offset(model, unseen.features[unseen.category != name],
+                                    labels[unseen.category != name])
+            for name in sorted(set(unseen.category)) if np.any(unseen.category != name)}
+
+
+def unseen_rows(data: CalibrationData, unseen_groups) -> np.ndarray:
+    """(N,) bool: objects of the groups whose categories the model never trained on (e.g. novel)."""
+    return np.zeros(len(data.errors), bool) if data.group is None else np.isin(data.group, list(unseen_groups))
+
+
 def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool = True, covariance_bins: int = 5,
-                         max_error: float = DEFAULT_MAX_ERROR, category_prior: bool = True) -> ConfidenceModel:
+                         max_error: float = DEFAULT_MAX_ERROR, category_prior: bool = True,
+                         unseen_groups=UNSEEN_GROUPS) -> ConfidenceModel:
     """Fit on ``train`` (logistic, with per-category offsets when ``category_prior`` and the data name
-    categories) and ``calib`` (isotonic, covariance; ``train`` when absent)."""
+    categories) and ``calib`` (isotonic, covariance; ``train`` when absent). ``train`` / ``calib`` objects of
+    ``unseen_groups`` (categories the network never trained on) stay out of those fits and set
+    ``unseen_category_offset`` instead (``fit_unseen_offset``), when the category prior is fitted (else they
+    join the main fit)."""
+    unseen = unseen_rows(data, unseen_groups) & (data.split != "test")
+    if not (category_prior and data.category is not None and np.any(unseen)):
+        unseen[:] = False  # without the prior there is no offset to fit: such objects join the main fit
+    unseen_fit = data.subset(unseen)
+    data = data.subset(~unseen)
     train = data.subset(data.split == "train")
     if len(train.errors) < 2 or len(np.unique(train.errors < max_error)) < 2:
         raise ValueError("fit_confidence_model: the train split needs objects both below and above max_error")
@@ -290,21 +337,31 @@ def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool
     cov_p, cov_m = fit_covariance_table(calibrated, calib.errors, calib.error_vectors, covariance_bins)
     info = {"n_train": int(len(train.errors)), "n_calib": int(len(calib.errors)), "n_dropped": data.dropped,
             "calibrated_on": "calib" if calib is not train else "train", "l2": l2, "error": data.error_kind,
-            "category_prior": bool(offsets)}
-    return ConfidenceModel(data.feature_names, mean, std, weights, bias, cov_p, cov_m, iso_x, iso_y, max_error, info,
-                           offsets)
+            "category_prior": bool(offsets), "n_unseen_fit": 0}
+    model = ConfidenceModel(data.feature_names, mean, std, weights, bias, cov_p, cov_m, iso_x, iso_y, max_error,
+                            info, offsets)
+    if not offsets or len(unseen_fit.errors) == 0:
+        return model
+    info.update(n_unseen_fit=int(len(unseen_fit.errors)), unseen_fit_categories=sorted(set(unseen_fit.category)))
+    offset = fit_unseen_offset(model, unseen_fit.features, unseen_fit.errors < max_error)
+    return ConfidenceModel(**{**model.__dict__, "info": info, "unseen_category_offset": offset})
 
 
 def _names(data: CalibrationData) -> list[str] | None:
     return None if data.category is None else list(data.category)
 
 
-def evaluate_model(model: ConfidenceModel, data: CalibrationData
+def evaluate_model(model: ConfidenceModel, data: CalibrationData, unseen_groups=UNSEEN_GROUPS
                    ) -> tuple[dict, np.ndarray, CalibrationData]:
     """Metrics on ``test`` (else ``calib``, else ``train``), overall and per group; also the evaluated
-    objects' probabilities (M,) and the objects themselves."""
+    objects' probabilities (M,) and the objects themselves. A group of ``unseen_groups`` also gets
+    ``leave_one_category_out``: its metrics with each category's offset fitted without that category
+    (``leave_one_category_out_offsets``), when the data hold the unseen-category fit objects."""
     split = next(s for s in ("test", "calib", "train") if np.any(data.split == s))
     held = data.subset(data.split == split)
+    unseen_fit = data.subset((data.split != "test") & unseen_rows(data, unseen_groups))
+    loco = {} if split != "test" or unseen_fit.category is None or not model.category_offsets else (
+        leave_one_category_out_offsets(model, unseen_fit))
     p = np.asarray(model.predict(held.features, _names(held))).reshape(-1)
     report = {"evaluated_on": split, "error": held.error_kind}
     groups = [("all", np.ones(len(p), bool))]
@@ -318,7 +375,20 @@ def evaluate_model(model: ConfidenceModel, data: CalibrationData
                                            "auroc": auroc(p[mask], held.plain_errors[mask] < model.max_error)}
         if held.error_vectors is not None:
             report[name]["covariance"] = covariance_check(model, p[mask], held.error_vectors[mask])
+        if loco and name.removeprefix("group:") in unseen_groups:
+            report[name]["leave_one_category_out"] = loco_metrics(model, held.subset(mask), loco)
     return report, p, held
+
+
+def loco_metrics(model: ConfidenceModel, held: CalibrationData, offsets: dict[str, float]) -> dict:
+    """ECE, AUROC and Acc at coverage of unseen-category objects with the leave-one-category-out offsets
+    (objects of a category without one keep the model's offset), plus the offsets used."""
+    offset = np.array([offsets.get(c, model.unseen_category_offset) for c in held.category])
+    p = sigmoid(base_logits(model, held.features) + offset)
+    if len(model.isotonic_x):
+        p = np.interp(p, model.isotonic_x, model.isotonic_y)
+    metrics = confidence_metrics(p, held.errors, model.max_error)
+    return {k: metrics[k] for k in ("n", "positive_rate", "ece", "auroc", "acc_at_coverage")} | {"offsets": offsets}
 
 
 def covariance_check(model: ConfidenceModel, probabilities, error_vectors) -> dict:

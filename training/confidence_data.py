@@ -15,10 +15,11 @@ of the evaluation tables: a bottle turned by its own symmetry is not wrong, and 
 ``--error plain`` uses the true rotation itself. Both errors are kept (``sym_errors``, ``plain_errors``), and
 ``error_kind`` names the one in ``errors``.
 
-The .npz is ``training.calibrate``'s format. ``split`` holds the role: objects of ``--fit-splits`` are
-``train`` (logistic fit) or, a seeded ``--calib-fraction`` of them, ``calib`` (isotonic and covariance; with
-fraction 0 calibrate uses ``train`` for both); every other split is ``test``. ``group`` is the data split the
-object came from (the per-split figures); also ``category``, ``status`` (the pipeline's) and ``source``.
+The .npz is ``training.calibrate``'s format. ``split`` holds the role: objects of ``--fit-splits`` and every
+object of a ``--fit-data`` folder are ``train`` (logistic fit; novel ones the unseen-category offset) or, a
+seeded ``--calib-fraction`` of them, ``calib`` (isotonic and covariance; with fraction 0 calibrate uses
+``train`` for both); every other split is ``test``. ``group`` is the data split the object came from (the
+per-split figures); also ``category``, ``status`` (the pipeline's) and ``source``.
 """
 
 from __future__ import annotations
@@ -85,11 +86,14 @@ def records_rows(runner, records: list[SampleRecord], root: str, templates, conf
     return rows
 
 
-def assign_roles(groups: np.ndarray, fit_splits, calib_fraction: float, seed: int) -> np.ndarray:
-    """Role per object: ``train`` / ``calib`` for the fit splits (a seeded random ``calib_fraction`` is calib),
-    ``test`` for the rest."""
+def assign_roles(groups: np.ndarray, fit_splits, calib_fraction: float, seed: int, sources=None,
+                 fit_sources=()) -> np.ndarray:
+    """Role per object: ``train`` / ``calib`` for the fit splits and for every object whose source (data folder,
+    (N,) strings) is one of ``fit_sources`` (a seeded random ``calib_fraction`` is calib), ``test`` for the rest."""
     rng = np.random.default_rng(seed)
     fit = np.isin(groups, list(fit_splits))
+    if sources is not None and fit_sources:
+        fit |= np.isin(np.asarray(sources).astype(str), [str(s) for s in fit_sources])
     roles = np.where(fit, "train", "test").astype("<U5")
     roles[fit & (rng.random(len(groups)) < calib_fraction)] = "calib"
     return roles
@@ -132,6 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="splits to read (default: val test novel; a missing split file is skipped)")
     p.add_argument("--fit-splits", nargs="*", default=["val"],
                    help="splits whose objects fit the model (roles train / calib); the rest are test (default: val)")
+    p.add_argument("--fit-data", nargs="*", default=[],
+                   help="data folders (also named in --data) whose objects of every split fit the model; their "
+                        "novel objects (categories the network never trained on) fit the unseen-category offset "
+                        "(training.calibrate)")
     p.add_argument("--calib-fraction", type=float, default=0.5,
                    help="fraction of the fit objects used for the isotonic step and the covariance (default 0.5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the train / calib assignment")
@@ -169,7 +177,12 @@ def main(argv=None) -> int:
     except ValueError as error:
         print(f"confidence_data: {error}", file=sys.stderr)
         return 2
-    arrays["split"] = assign_roles(arrays["group"], args.fit_splits, args.calib_fraction, args.seed)
+    unknown = [d for d in args.fit_data if d not in args.data]
+    if unknown:
+        print(f"confidence_data: --fit-data {unknown} must also be given in --data", file=sys.stderr)
+        return 2
+    arrays["split"] = assign_roles(arrays["group"], args.fit_splits, args.calib_fraction, args.seed,
+                                   arrays["source"], args.fit_data)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out, **arrays)
     estimated = np.isfinite(arrays["errors"])

@@ -71,6 +71,11 @@ def confidence_lines(info: dict[str, Any] | None) -> list[str]:
         traces = [sum(cov[k]) if k in cov else None for k in ("predicted_mean_diag_rad2", "observed_mean_sq_rad2")]
         rows.append([label, str(m["n"]), _f(m["positive_rate"]), _f(m["ece"]), _f(m["auroc"]),
                      _f(acc.get("0.5")), _f(acc.get("0.8")), _f(acc.get("1.0")), f"{_f(traces[0])} / {_f(traces[1])}"])
+        if isinstance(loco := m.get("leave_one_category_out"), dict):
+            acc = loco.get("acc_at_coverage", {})
+            rows.append([f"{label}, each category's offset fitted without it", str(loco["n"]),
+                         _f(loco["positive_rate"]), _f(loco["ece"]), _f(loco["auroc"]), _f(acc.get("0.5")),
+                         _f(acc.get("0.8")), _f(acc.get("1.0")), "-"])
     return ["## Confidence", "",
             f"Orientation confidence `{info['path']}`: P({confidence_error_words(info.get('error'))} < 30 deg), "
             "logistic regression on "
@@ -78,8 +83,19 @@ def confidence_lines(info: dict[str, Any] | None) -> list[str]:
             f"figures on its held-out objects (role `{info['metrics'].get('evaluated_on', '?')}`, one row per data "
             "split) "
             "(`make confidence`). ECE over 10 equal-count bins; Acc@pi/6 at x % coverage keeps the x % most "
-            "confident objects. Reliability diagrams: `confidence_<objects>.png`.", "",
+            "confident objects. Reliability diagrams: `confidence_<objects>.png`."
+            + unseen_offset_words(info), "",
             *markdown_table(header, rows), ""]
+
+
+def unseen_offset_words(info: dict[str, Any]) -> str:
+    """The sentence on the unseen-category offset of a fit that has one (else empty)."""
+    if not info.get("n_unseen_fit"):
+        return ""
+    names = ", ".join(info.get("unseen_fit_categories", []))
+    return (f" A category the network never trained on gets the logit offset fitted on {info['n_unseen_fit']} "
+            f"held-out novel-category objects ({names}); since those are the novel rows' categories, the row "
+            "\"each category's offset fitted without it\" is the honest figure for a category never seen at all.")
 
 
 def write_confidence_plots(info: dict[str, Any] | None, out_dir: str) -> list[str]:

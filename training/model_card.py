@@ -262,13 +262,23 @@ def confidence_card_lines(path: str) -> list[str]:
                      _number(m.get("ece")), _number(m.get("auroc")), _number(acc.get("0.5")),
                      _number(acc.get("0.8")), _number(acc.get("1.0")), _confidence_aim_met(m),
                      f"{_number(plain.get('positive_rate'))} / {_number(plain.get('auroc'))}"])
+        if isinstance(loco := m.get("leave_one_category_out"), dict):  # the honest figure for unseen categories
+            acc = loco.get("acc_at_coverage", {})
+            rows.append([f"{name.replace('group:', '')}, each category's offset fitted without it",
+                         str(loco.get("n", "-")), _number(loco.get("positive_rate")), _number(loco.get("ece")),
+                         _number(loco.get("auroc")), _number(acc.get("0.5")), _number(acc.get("0.8")),
+                         _number(acc.get("1.0")), _confidence_aim_met(loco), "-"])
     header = ["objects", "n", "error < 30 deg", "ECE", "AUROC", "Acc@pi/6 at 50 %", "at 80 %", "at 100 %",
               f"aim (AUROC >= {CONFIDENCE_AIM['auroc']}, ECE <= {CONFIDENCE_AIM['ece']})",
               "plain error < 30 deg / AUROC"]
     return [f"`{path}` (held-out objects, role `{metrics.get('evaluated_on', '?')}`, one row per data split). "
             f"The confidence is P({confidence_error_words(metrics.get('error'))} < 30 deg); ECE over 10 equal-count "
             "bins; Acc@pi/6 at x % keeps the x % most confident objects; the last column scores the same "
-            "confidence against the plain geodesic error.", "", *markdown_table(header, rows)]
+            "confidence against the plain geodesic error. Novel rows: a category the network never trained on gets "
+            "the unseen-category logit offset, fitted on other held-out renders of the novel categories "
+            "(`make confidence`); the row \"each category's offset fitted without it\" scores each novel category "
+            "with the offset fitted on the others only, the figure for a category never seen at all.", "",
+            *markdown_table(header, rows)]
 
 
 

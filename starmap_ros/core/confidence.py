@@ -198,8 +198,10 @@ class ConfidenceModel:
     probability (piecewise linear, non-decreasing; empty = none); covariance_confidence (B,) increasing
     calibrated probabilities with covariance_matrices (B, 3, 3) rad^2 (optical frame) interpolated between them;
     max_error: radians, the error bound the probability refers to; category_offsets: category name -> logit
-    offset (a per-category prior, centred so that a category it does not name gets the average one, 0);
-    info: fit metrics (not used to predict)."""
+    offset (a per-category prior, centred: their count-weighted mean is 0); unseen_category_offset: the logit
+    offset of a named category that ``category_offsets`` lacks (one the model never trained on: the fit measures
+    it on held-out categories, ``training.calibrate``; 0 = the average prior); info: fit metrics (not used to
+    predict)."""
 
     feature_names: tuple[str, ...]
     mean: np.ndarray
@@ -213,6 +215,7 @@ class ConfidenceModel:
     max_error: float = DEFAULT_MAX_ERROR
     info: dict = field(default_factory=dict, compare=False)
     category_offsets: dict = field(default_factory=dict)
+    unseen_category_offset: float = 0.0
 
     def __post_init__(self) -> None:
         f = len(self.feature_names)
@@ -224,6 +227,7 @@ class ConfidenceModel:
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "feature_names", tuple(str(n) for n in self.feature_names))
         object.__setattr__(self, "category_offsets", {str(k): float(v) for k, v in self.category_offsets.items()})
+        object.__setattr__(self, "unseen_category_offset", float(self.unseen_category_offset))
         problems = [
             (all(arrays[k].shape == (f,) for k in ("mean", "std", "weights")),
              f"mean, std and weights must each have {f} values (one per feature)"),
@@ -243,7 +247,7 @@ class ConfidenceModel:
             if not ok:
                 raise ValueError(f"ConfidenceModel: {message}")
         if not all(np.all(np.isfinite(a)) for a in arrays.values()) or not all(
-                math.isfinite(v) for v in self.category_offsets.values()):
+                math.isfinite(v) for v in [*self.category_offsets.values(), self.unseen_category_offset]):
             raise ValueError("ConfidenceModel: every number must be finite")
         for m in arrays["covariance_matrices"]:
             if not np.allclose(m, m.T, atol=1e-12) or np.linalg.eigvalsh(m)[0] < -1e-12:
@@ -268,14 +272,22 @@ class ConfidenceModel:
         return x
 
     def offsets(self, categories, n: int) -> np.ndarray | float:
-        """Logit offsets (n,) of the objects' categories (None, or a name / a sequence of n names); 0 for a
-        category the model does not name (a novel one) and for None."""
+        """Logit offsets (n,) of the objects' categories (None, or a name / a sequence of n names):
+        ``category_offsets`` for a name it has, ``unseen_category_offset`` for another name (a category the model
+        never trained on, or a detector class id that ``class_names`` does not map), 0 (the average prior) for
+        None or an empty name (no category known)."""
         if categories is None:
             return 0.0
         names = [categories] if isinstance(categories, str) else list(categories)
         if len(names) != n:
             raise ValueError(f"ConfidenceModel: {len(names)} categories for {n} objects")
-        return np.array([self.category_offsets.get(str(c), 0.0) for c in names])
+        return np.array([self.category_offset(c) for c in names])
+
+    def category_offset(self, category: str | None) -> float:
+        """The logit offset of one category name (``offsets``)."""
+        if category is None or str(category) == "":
+            return 0.0
+        return self.category_offsets.get(str(category), self.unseen_category_offset)
 
     def logistic_probability(self, features, categories=None) -> np.ndarray | float:
         """The uncalibrated logistic probability, (N,) or a float; NaN where a feature is not finite.
@@ -307,7 +319,8 @@ class ConfidenceModel:
         return _psd_project((1 - t) * self.covariance_matrices[k] + t * self.covariance_matrices[k + 1])
 
     def assess(self, features, category: str | None = None) -> tuple[float, np.ndarray]:
-        """(probability, covariance (3, 3)) of one object's features (F,) and category name (None: no prior)."""
+        """(probability, covariance (3, 3)) of one object's features (F,) and category name (None: the average
+        prior; ``offsets``)."""
         p = float(self.predict(np.asarray(features).reshape(-1), category))
         return p, self.rotation_covariance(p)
 
@@ -317,7 +330,8 @@ class ConfidenceModel:
                 "max_error_rad": self.max_error,
                 "standardize": {"mean": self.mean.tolist(), "std": self.std.tolist()},
                 "logistic": {"weights": self.weights.tolist(), "bias": self.bias,
-                             "category_offsets": dict(sorted(self.category_offsets.items()))},
+                             "category_offsets": dict(sorted(self.category_offsets.items())),
+                             "unseen_category_offset": self.unseen_category_offset},
                 "isotonic": {"x": self.isotonic_x.tolist(), "y": self.isotonic_y.tolist()},
                 "covariance": {"confidence": self.covariance_confidence.tolist(),
                                "matrices": self.covariance_matrices.tolist()},
@@ -340,7 +354,8 @@ class ConfidenceModel:
                        float(obj["logistic"]["bias"]), obj["covariance"]["confidence"],
                        obj["covariance"]["matrices"], obj.get("isotonic", {}).get("x", []),
                        obj.get("isotonic", {}).get("y", []), float(obj.get("max_error_rad", DEFAULT_MAX_ERROR)),
-                       dict(obj.get("info", {})), dict(obj["logistic"].get("category_offsets", {})))
+                       dict(obj.get("info", {})), dict(obj["logistic"].get("category_offsets", {})),
+                       float(obj["logistic"].get("unseen_category_offset", 0.0)))
         except (KeyError, TypeError) as error:
             raise ValueError(f"confidence model JSON is missing or mistypes a field: {error}") from error
 

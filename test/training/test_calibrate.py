@@ -187,3 +187,51 @@ def test_category_offsets_recover_known_per_category_priors(tmp_path):
     assert plain.category_offsets == {} and plain.info["category_prior"] is False
     with pytest.raises(ValueError, match="categories for"):
         model.predict(np.zeros((2, F)), ["easy"])
+
+
+def test_unseen_category_offset_is_fitted_on_novel_objects_and_scored_leaving_each_category_out():
+    """Seen categories follow the known curve; the novel group's categories are 1.5 logits harder. Their fit
+    objects stay out of the main fit (its weights match the seen curve) and set the unseen offset; a named
+    category the model lacks gets it, None and "" keep the average prior; the report scores the novel test
+    objects with offsets fitted without the scored category."""
+    rng = np.random.default_rng(6)
+    n = 24000
+    novel = rng.uniform(size=n) < 0.3
+    categories = np.where(novel, rng.choice(["bed", "boat", "shelf"], size=n), rng.choice(["car", "chair"], size=n))
+    z = rng.normal(size=(n, F))
+    good = rng.uniform(size=n) < 1.0 / (1.0 + np.exp(-(z @ TRUE_W + TRUE_B - 1.5 * novel)))
+    angle = np.where(good, math.radians(10.0), math.radians(60.0))
+    split = np.where(rng.uniform(size=n) < 0.7, "train", "test")
+    data = cal.CalibrationData(z, angle, split, FEATURE_NAMES, group=np.where(novel, "novel", "val"),
+                               category=categories)
+    model = cal.fit_confidence_model(data, l2=1e-6)
+    np.testing.assert_allclose(model.weights[[0, 3, 6]], TRUE_W[[0, 3, 6]], atol=0.12)
+    assert model.unseen_category_offset == pytest.approx(-1.5, abs=0.25)
+    assert model.info["n_unseen_fit"] == int(np.sum(novel & (split == "train")))
+    assert set(model.category_offsets) == {"car", "chair"}
+    x = np.zeros(F)
+    assert model.predict(x, "bed") < model.predict(x, "unknown_id") + 1e-12 < model.predict(x) + 1e-12
+    assert model.predict(x, "") == model.predict(x, None) == model.predict(x)
+    assert ConfidenceModel.from_json(json.loads(json.dumps(model.to_json()))) == model
+    report, _, _ = cal.evaluate_model(model, data)
+    loco = report["group:novel"]["leave_one_category_out"]
+    assert set(loco["offsets"]) == {"bed", "boat", "shelf"}
+    assert all(v == pytest.approx(-1.5, abs=0.35) for v in loco["offsets"].values())
+    assert loco["ece"] < 0.05 and "leave_one_category_out" not in report["group:val"]
+    without_prior = cal.fit_confidence_model(data, l2=1e-6, category_prior=False)
+    assert without_prior.unseen_category_offset == 0.0 and without_prior.info["n_unseen_fit"] == 0
+
+
+def test_a_model_json_without_the_unseen_offset_reads_as_the_average_prior():
+    model = ConfidenceModel(FEATURE_NAMES, np.zeros(F), np.ones(F), TRUE_W, TRUE_B, [0.5], [np.eye(3)],
+                            category_offsets={"car": 1.0}, unseen_category_offset=-2.0)
+    obj = model.to_json()
+    del obj["logistic"]["unseen_category_offset"]
+    old = ConfidenceModel.from_json(obj)
+    assert old.unseen_category_offset == 0.0
+    x = np.zeros(F)
+    assert old.predict(x, "boat") == pytest.approx(old.predict(x))
+    assert model.predict(x, "boat") < model.predict(x) < model.predict(x, "car")
+    with pytest.raises(ValueError, match="finite"):
+        ConfidenceModel(FEATURE_NAMES, np.zeros(F), np.ones(F), TRUE_W, TRUE_B, [0.5], [np.eye(3)],
+                        unseen_category_offset=float("nan"))

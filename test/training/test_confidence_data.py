@@ -65,6 +65,13 @@ def test_assign_roles_is_seeded_and_keeps_other_splits_for_testing():
     assert set(roles[1000:]) == {"test"} and 0.25 < np.mean(roles[:1000] == "calib") < 0.35
 
 
+def test_fit_data_folders_fit_every_split_and_the_rest_stay_held_out():
+    groups = np.array(["val", "novel", "val", "novel", "test"])
+    sources = np.array(["fit", "fit", "held", "held", "held"])
+    roles = assign_roles(groups, ["val"], 0.0, seed=0, sources=sources, fit_sources=["fit"])
+    np.testing.assert_array_equal(roles, ["train", "train", "train", "test", "test"])
+
+
 def test_symmetric_views_are_scored_by_the_symmetry_aware_error(tmp_path):
     """The fake box (8 corners of a cuboid) is 2-fold symmetric about z: declared so, its errors are the
     evaluation's symmetry-aware ones, the plain ones are kept beside them, and --error plain restores them."""

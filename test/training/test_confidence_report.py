@@ -37,3 +37,20 @@ def test_the_section_and_plots_appear_only_with_a_confidence_json(tmp_path):
     paths = write_confidence_plots(info, str(tmp_path))
     assert sorted(p.rsplit("/", 1)[1] for p in paths) == ["confidence_all.png", "confidence_novel.png"]
     assert all((tmp_path / name).stat().st_size > 1000 for name in ("confidence_all.png", "confidence_novel.png"))
+
+
+def test_a_fit_with_an_unseen_category_offset_shows_its_leave_one_category_out_row():
+    rng = np.random.default_rng(1)
+    p = rng.uniform(0, 1, 100)
+    errors = np.where(rng.uniform(0, 1, 100) < p, 0.1, 1.0)
+    loco = {**confidence_metrics(p * 0.5, errors), "offsets": {"bed": -1.2, "boat": -1.0}}
+    metrics = {"evaluated_on": "test", "group:novel": {**confidence_metrics(p, errors),
+                                                      "leave_one_category_out": loco}}
+    info = {"path": "m.confidence.json", "n_train": 30, "n_calib": 30, "n_unseen_fit": 40,
+            "unseen_fit_categories": ["bed", "boat"], "metrics": metrics}
+    lines = confidence_lines(info)
+    row = next(line for line in lines if line.startswith("| novel, each category's offset fitted without it"))
+    assert f"{loco['ece']:.3f}" in row and f"{loco['auroc']:.3f}" in row
+    assert any("40 held-out novel-category objects (bed, boat)" in line for line in lines)
+    del info["n_unseen_fit"], metrics["group:novel"]["leave_one_category_out"]
+    assert not any("offset fitted" in line for line in confidence_lines(info))

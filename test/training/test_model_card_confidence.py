@@ -63,3 +63,16 @@ def test_the_table_scores_a_symmetry_aware_confidence_against_the_plain_error_to
     lines = confidence_card_lines(str(path))
     assert "P(symmetry-aware orientation error < 30 deg)" in lines[0]
     assert lines[-1].rstrip("| ").endswith("0.500 / 0.800")
+
+
+def test_a_novel_split_scored_leaving_each_category_out_gets_its_own_row(tmp_path):
+    path = _report(tmp_path)
+    metrics = json.loads(open(path).read())
+    metrics["group:novel"]["leave_one_category_out"] = {
+        "n": 4, "positive_rate": 0.25, "ece": 0.045, "auroc": 0.86, "acc_at_coverage": {"0.5": 0.5},
+        "offsets": {"bed": -1.2}}
+    open(path, "w").write(json.dumps(metrics))
+    rows = [line for line in confidence_card_lines(path) if line.startswith("| novel")]
+    cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows]
+    assert cells[1] == ["novel, each category's offset fitted without it", "4", "0.250", "0.045", "0.860", "0.500",
+                        "-", "-", "met", "-"]
