@@ -1,4 +1,4 @@
-"""Training-recipe levers of ``python -m training.train`` (issue 13), each off by default (today's recipe).
+"""Training-recipe levers of ``python -m training.train`` (issue 13), off by default but for dense targets.
 
 - ``--curriculum none``: all three heads from step 0 (the whole budget goes to stage 3; no channel is zeroed);
 - ``--optimizer adamw`` (with ``--weight-decay``) beside the paper's RMSprop;
@@ -8,8 +8,10 @@
 - ``--channels-last``: the model and the batches in channels_last memory format;
 - ``--cpu-bf16 auto``: bfloat16 autocast on a CPU that reports AMX or AVX512-BF16 (``training.cpu_features``);
 - ``--fold-symmetry``: symmetry-folded labels (``training.symmetry_targets``, ``training.losses``);
-- ``--dense-targets``: CanView and depth on every visible surface cell (``training.dense_targets``; a cache made
-  with ``training.synthetic.generate --dense``), keypoint cells weighted ``--keypoint-weight``;
+- ``--dense-targets [auto|on|off]``: CanView and depth on every visible surface cell (``training.dense_targets``;
+  a cache made with ``training.synthetic.generate --dense``), keypoint cells weighted ``--keypoint-weight``. The
+  one lever on by default (``auto``: on when every train record has its depth image), since it won the
+  equal-budget ablation (docs/ablation.md: Acc@pi/6 0.236 against 0.126 in 25 minutes on lite0_128);
 - ``--image-cache memmap``: pre-decoded uint8 images (``training.cache_memmap``, built on first use).
 The CanView weight is ``--canview-weight`` (``training.losses.LossConfig``).
 """
@@ -24,6 +26,7 @@ import torch
 from training.step import CPU_BF16_MODES
 
 OPTIMIZERS = ("rmsprop", "adamw")
+DENSE_MODES = ("auto", "on", "off")
 SCHEDULES = ("step", "cosine")
 
 
@@ -41,8 +44,10 @@ def add_recipe_flags(p: argparse.ArgumentParser) -> None:
                    help="auto: bfloat16 autocast where the CPU reports AMX or AVX512-BF16 (float32 elsewhere)")
     p.add_argument("--fold-symmetry", action="store_true",
                    help="fold symmetric views' labels (continuous: front to the camera; k-fold: min loss)")
-    p.add_argument("--dense-targets", action="store_true",
-                   help="canview/depth targets on every visible surface cell (cache from generate --dense)")
+    p.add_argument("--dense-targets", nargs="?", const="on", default="auto", choices=DENSE_MODES,
+                   help="canview/depth targets on every visible surface cell: on (the flag alone; needs a cache "
+                        "from generate --dense), off (keypoint cells only) or auto (default: on when every train "
+                        "record has a depth image, else off)")
     p.add_argument("--keypoint-weight", type=float, default=4.0, help="with --dense-targets: keypoint cell weight")
     p.add_argument("--image-cache", choices=("off", "memmap"), default="off",
                    help="memmap: read pre-decoded uint8 images (training.cache_memmap, built when missing)")
@@ -53,6 +58,17 @@ def check_recipe(args: argparse.Namespace) -> None:
         raise SystemExit("--warmup-steps and --weight-decay must be >= 0, --min-lr-factor in (0, 1]")
     if args.curriculum == "none" and (args.resume is None and args.start_stage != 1):
         raise SystemExit("--curriculum none trains all heads from step 0: leave --start-stage out")
+
+
+def resolve_dense_targets(mode: str, records, data: str) -> bool:
+    """Whether a run uses dense targets: ``--dense-targets`` mode against the train records (``auto``: only when
+    every record names its depth image). ``on`` without them is a SystemExit naming the fix."""
+    missing = sum(not r.extra.get("depth_image") for r in records)
+    if mode == "on" and missing:
+        raise SystemExit(f"--dense-targets on: {missing} of {len(records)} train records in {data} have no depth "
+                         "image; regenerate the cache with python -m training.synthetic.generate --dense, or pass "
+                         "--dense-targets off")
+    return mode == "on" or (mode == "auto" and missing == 0)
 
 
 def make_optimizer(args: argparse.Namespace, params) -> torch.optim.Optimizer:

@@ -43,7 +43,7 @@ from training.engine import NUM_STAGES, Curriculum, LoopSettings, StageBudget, T
 from training.losses import LossConfig
 from training.model import ModelConfig, build_model, config_from_dict
 from training.presets import PRESETS, get_preset
-from training.recipe import add_recipe_flags, check_recipe, make_optimizer
+from training.recipe import add_recipe_flags, check_recipe, make_optimizer, resolve_dense_targets
 from training.records import read_records
 from training.run_log import TRAIN_LOG_COLUMNS, VAL_LOG_COLUMNS, CsvLog
 from training.step import Precision, Progress
@@ -356,6 +356,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     check_arguments(args)
+    records = load_split(args.data, "train")  # a missing split: ValueError naming the file, as the loaders raise
+    mode, args.dense_targets = args.dense_targets, resolve_dense_targets(args.dense_targets, records, args.data)
+    print(f"dense targets: {'on' if args.dense_targets else 'off'} (--dense-targets {mode})", file=sys.stderr)
     return execute("training.train", argv, args, build_run)
 
 

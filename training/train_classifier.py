@@ -279,7 +279,7 @@ def check_arguments(args: argparse.Namespace) -> None:
     """Flag combinations argparse cannot check; SystemExit naming the flags."""
     if args.batch_size < 1 or args.workers < 0 or args.log_every < 1:
         raise SystemExit("--batch-size and --log-every must be >= 1 and --workers >= 0")
-    if args.curriculum != "none" or args.dense_targets:
+    if args.curriculum != "none" or args.dense_targets == "on":
         raise SystemExit("the classifier has no StarMap channels: --curriculum stages and --dense-targets do not apply")
     if args.resume and args.init_from:
         raise SystemExit("--resume continues a run, --init-from starts a new one from its weights: pass one")
@@ -296,6 +296,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser().parse_args(argv)
     check_arguments(args)
+    args.dense_targets = False  # the classifier has no CanView or depth channels to densify
     return execute("training.train_classifier", argv, args, build_run)
 
 

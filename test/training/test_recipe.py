@@ -3,6 +3,7 @@ short run through every new flag together on a tiny generated dense cache."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 import torch
 
 from training import train
-from training.recipe import lr_factor
+from training.recipe import lr_factor, resolve_dense_targets
 from training.synthetic.generate import GenerateConfig, generate_dataset
 
 
@@ -54,6 +55,20 @@ def test_every_lever_together_runs_and_is_recorded(dense_cache, tmp_path):
     assert np.isfinite(summary["metrics"]["val_total"]) and "sym_acc_pi6" in summary["metrics"]
     config = json.loads((out / "config.json").read_text())
     assert config["precision"].startswith("cpu ") and config["loss"]["canview_weight"] == 3.0
+    assert config["train"]["dense_targets"] is True
     assert (dense_cache / "memmap" / "train.u8").exists()
     checkpoint = torch.load(out / "last.pt", weights_only=False)
     assert checkpoint["optimizer"]["param_groups"][0]["weight_decay"] == 0.01  # AdamW's
+
+
+def test_dense_targets_default_to_on_only_where_every_record_has_its_depth_image(dense_cache):
+    records = train.load_split(str(dense_cache), "train")
+    assert resolve_dense_targets("auto", records, "d") is True and resolve_dense_targets("on", records, "d")
+    assert resolve_dense_targets("off", records, "d") is False
+    bare = [dataclasses.replace(r, extra={k: v for k, v in r.extra.items() if k != "depth_image"})
+            for r in records[:2]] + records[2:]
+    assert resolve_dense_targets("auto", bare, "d") is False  # an older cache trains as before
+    with pytest.raises(SystemExit, match="2 of 8 train records in d have no depth image.*--dense"):
+        resolve_dense_targets("on", bare, "d")
+    assert train.build_parser().parse_args(["--data", "d", "--out", "o", "--stage-steps", "1,1,1"]).dense_targets == "auto"
+    assert train.build_parser().parse_args(["--data", "d", "--out", "o", "--stage-steps", "1,1,1", "--dense-targets"]).dense_targets == "on"
