@@ -41,3 +41,4 @@
     filter_gate_deg: 30.0       # so3: deg, measurements further from the filtered orientation are held back
     filter_jump_frames: 3       # so3: consistent held-back frames after which the jump is accepted (a real turn)
     filter_follow_deg: 12.0     # so3: deg, a change this large is followed fully (gain rises with it); 0 = off
+    filter_velocity_gain: 0.2   # so3: [0, 0.99], angular-velocity estimate's gain (follows steady turns); 0 = off

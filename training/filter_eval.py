@@ -125,6 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gain", type=float, default=FilterConfig.gain, help="filter gain per confidence-1 frame")
     p.add_argument("--gate-deg", type=float, default=math.degrees(FilterConfig.gate_angle),
                    help="filter gate in degrees (larger jumps are held back)")
+    p.add_argument("--velocity-gain", type=float, default=FilterConfig.velocity_gain,
+                   help="angular-velocity gain of the filter (default: the filter's; 0 = no velocity estimate)")
     p.add_argument("--follow-deg", type=float, default=math.degrees(FilterConfig.follow_angle or 0.0),
                    help="innovation (degrees) at which the gain reaches 1 (default: the filter's; 0 = off, the fixed "
                         "gain)")
@@ -145,7 +147,8 @@ def main(argv=None) -> int:
     try:
         filter_config = FilterConfig(gain=args.gain, gate_angle=math.radians(args.gate_deg),
                                      jump_frames=args.jump_frames,
-                                     follow_angle=math.radians(args.follow_deg) or None)
+                                     follow_angle=math.radians(args.follow_deg) or None,
+                                     velocity_gain=args.velocity_gain)
         configs = [SequenceConfig(kind=k, frames=args.frames, rate=args.rate, arc_deg=args.arc_deg,
                                   turn_deg=args.turn_deg, seed=s) for k in args.kinds for s in args.seeds]
     except ValueError as error:

@@ -14,6 +14,14 @@ Following motion: an exponential average lags a steady turn by (1 - k) / k of a 
 innovations (noise, a few degrees) are smoothed almost as before, large consistent ones (motion) are followed,
 as adaptive low-pass filters for pointing devices do.
 
+Constant turn rate: with ``velocity_gain`` set, the track also estimates its angular velocity omega (rad/s in
+the state's own frame from the stamps, or rad per update without stamps). Each update first predicts
+``R_pred = R @ so3_exp(omega * dt)`` (the predicted step capped at ``gate_angle``), gates and corrects around the
+prediction, and moves omega by ``velocity_gain * c * so3_log(R_pred^T @ M) / dt`` (an alpha-beta filter on
+SO(3)): a steady turn, or a camera moving round a still object, is then followed without the lag of the plain
+average, and noise is still smoothed. Held-back measurements coast on the prediction; an accepted jump and
+``reset`` clear omega.
+
 Symmetric objects: an ``equivalents`` callable (rotation -> rotations equivalent under the object's symmetry)
 lets the filter compare the state with the closest equivalent of each measurement; without one there is none.
 """
@@ -39,6 +47,8 @@ class FilterConfig:
     time_constant_s: if set (> 0 s), replaces ``gain`` by 1 - exp(-dt / time_constant_s) with dt from the stamps;
     gate_angle: radians, measurements further than this from the state are held back as outliers;
     follow_angle: radians or None (off); the innovation at which the gain reaches 1 (module docstring);
+    velocity_gain: in [0, 1); the fraction of each innovation (per dt) added to the angular-velocity estimate
+    (module docstring); 0 = no velocity (a plain average);
     jump_frames: consecutive held-back, mutually consistent measurements after which the jump is accepted (>= 1);
     track_timeout: seconds without a detection after which a track is dropped;
     min_iou: box overlap (intersection over union) needed to match a detection without id to a track, in (0, 1].
@@ -53,6 +63,9 @@ class FilterConfig:
     # object's MedErr 11.8 -> 14.2 deg; following from 12 deg gave 13.2 with the jitter still cut 2.3x (turn)
     # and 5.7x (orbit); 8 deg cut the turn's jitter only 1.8x, 15-20 deg raised MedErr to 13.5-13.7
     follow_angle: float | None = math.radians(12.0)
+    # 0.2: on the tuning seeds 0-2 (training.filter_eval, lite0_128 model, scratch sweep 0-0.3) it lowered the turning
+    # object's MedErr 13.2 -> 12.2 deg with the jitter still cut 2.3x (turn) and 5.2x (orbit); 0.3 added jitter
+    velocity_gain: float = 0.2
     jump_frames: int = 3
     track_timeout: float = 1.0
     min_iou: float = 0.3
@@ -66,6 +79,8 @@ class FilterConfig:
              "gate_angle must be in (0, pi] radians"),
             (self.follow_angle is None or (math.isfinite(self.follow_angle) and self.follow_angle > 0),
              "follow_angle must be > 0 radians or None (off)"),
+            (math.isfinite(self.velocity_gain) and 0.0 <= self.velocity_gain < 1.0,
+             "velocity_gain must be in [0, 1) (0 = no angular-velocity estimate)"),
             (int(self.jump_frames) == self.jump_frames and self.jump_frames >= 1,
              "jump_frames must be an integer >= 1"),
             (math.isfinite(self.track_timeout) and self.track_timeout > 0, "track_timeout must be > 0 seconds"),
@@ -94,6 +109,7 @@ class OrientationFilter:
         self.config = config or FilterConfig()
         self.equivalents = equivalents
         self.rotation: np.ndarray | None = None
+        self.angular_velocity = np.zeros(3)  # rad/s (rad per update without stamps), the state's own axes
         self.gated_frames = 0
         self._last_gated: np.ndarray | None = None
         self._last_stamp_ns: int | None = None
@@ -113,24 +129,47 @@ class OrientationFilter:
         dt = max(int(stamp_ns) - self._last_stamp_ns, 0) * 1e-9
         return 1.0 - math.exp(-dt / tau)
 
+    def _elapsed(self, stamp_ns: int | None) -> float:
+        """Seconds since the previous update from the stamps, or 1 (one update) without them."""
+        if stamp_ns is None or self._last_stamp_ns is None:
+            return 1.0
+        return max(int(stamp_ns) - self._last_stamp_ns, 0) * 1e-9
+
+    def _predict(self, dt: float) -> None:
+        """Advance the state by the angular velocity over dt (the step capped at the gate)."""
+        turn = self.angular_velocity * dt
+        angle = float(np.linalg.norm(turn))
+        if angle > 0:
+            self.rotation = self.rotation @ so3_exp(turn * min(1.0, self.config.gate_angle / angle))
+
     def update(self, rotation, confidence: float | None = 1.0, stamp_ns: int | None = None) -> np.ndarray:
         """Feed one measurement; returns the filtered rotation (3, 3) (a copy). The first one is taken as is."""
-        measurement = self._closest_equivalent(_as_rotation(rotation))
+        measurement = _as_rotation(rotation)
         weight = 1.0 if confidence is None or not math.isfinite(confidence) else min(max(confidence, 0.0), 1.0)
+        dt = self._elapsed(stamp_ns)
         if self.rotation is None:
-            self.rotation = measurement.copy()
-        elif (innovation := rotation_error(self.rotation, measurement)) > self.config.gate_angle:
-            self._hold_back(measurement)
+            self.rotation = self._closest_equivalent(measurement).copy()
         else:
-            self.gated_frames, self._last_gated = 0, None
-            step = self._base_gain(stamp_ns) * weight
-            if self.config.follow_angle is not None:  # weighted too: a confidence-0 measurement never moves it
-                step += (1.0 - step) * weight * min(1.0, (innovation / self.config.follow_angle) ** 2)
-            if step > 0:
-                self.rotation = self.rotation @ so3_exp(step * so3_log(self.rotation.T @ measurement))
+            self._predict(dt)
+            self._correct(self._closest_equivalent(measurement), weight, dt, stamp_ns)
         if stamp_ns is not None:
             self._last_stamp_ns = int(stamp_ns)
         return self.rotation.copy()
+
+    def _correct(self, measurement: np.ndarray, weight: float, dt: float, stamp_ns: int | None) -> None:
+        innovation = rotation_error(self.rotation, measurement)
+        if innovation > self.config.gate_angle:
+            self._hold_back(measurement)
+            return
+        self.gated_frames, self._last_gated = 0, None
+        step = self._base_gain(stamp_ns) * weight
+        if self.config.follow_angle is not None:  # weighted too: a confidence-0 measurement never moves it
+            step += (1.0 - step) * weight * min(1.0, (innovation / self.config.follow_angle) ** 2)
+        error = so3_log(self.rotation.T @ measurement)
+        if step > 0:
+            self.rotation = self.rotation @ so3_exp(step * error)
+        if self.config.velocity_gain > 0 and dt > 0:
+            self.angular_velocity = self.angular_velocity + self.config.velocity_gain * weight * error / dt
 
     def _hold_back(self, measurement: np.ndarray) -> None:
         consistent = self._last_gated is None or rotation_error(self._last_gated, measurement) <= self.config.gate_angle
@@ -139,7 +178,9 @@ class OrientationFilter:
         if self.gated_frames >= self.config.jump_frames:
             self.rotation = measurement.copy()  # the jump persisted: the object really turned
             self.gated_frames, self._last_gated = 0, None
+            self.angular_velocity = np.zeros(3)
 
     def reset(self) -> None:
         """Forget the state (the next measurement is taken as is)."""
         self.rotation, self.gated_frames, self._last_gated, self._last_stamp_ns = None, 0, None, None
+        self.angular_velocity = np.zeros(3)

@@ -116,6 +116,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
               "filtered orientation follows a measurement this far away fully (the gain rises with the square of "
               "the change, so motion is followed and noise smoothed); 0 = off, the fixed filter_gain",
               limits=(0.0, 180.0)),
+    ParamSpec("filter_velocity_gain", _FILTER.velocity_gain, "so3 filter: fraction of each correction (per second "
+              "of the image stamps) added to the track's angular-velocity estimate, which predicts the next "
+              "orientation, so a steady turn or a moving camera is followed without lag; 0 = off",
+              limits=(0.0, 0.99)),
 )
 
 PARAMETER_NAMES = tuple(p.name for p in PARAMETERS)
@@ -184,6 +188,7 @@ class NodeSettings:
     filter_gate_deg: float
     filter_jump_frames: int
     filter_follow_deg: float
+    filter_velocity_gain: float
 
     @classmethod
     def from_values(cls, values: dict) -> NodeSettings:
@@ -221,7 +226,8 @@ class NodeSettings:
             filter=FilterConfig(gain=float(self.filter_gain), gate_angle=math.radians(float(self.filter_gate_deg)),
                                 jump_frames=int(self.filter_jump_frames), track_timeout=float(self.track_timeout),
                                 min_iou=_FILTER.min_iou,
-                                follow_angle=math.radians(float(self.filter_follow_deg)) or None))
+                                follow_angle=math.radians(float(self.filter_follow_deg)) or None,
+                                velocity_gain=float(self.filter_velocity_gain)))
 
     def model_file(self) -> Path:
         """The model file to load for ``precision`` (see the module docstring); FileNotFoundError naming the

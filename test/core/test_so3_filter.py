@@ -44,7 +44,8 @@ def test_so3_exp_log_round_trip_and_angle():
 @pytest.mark.parametrize("bad", [dict(gain=0.0), dict(gain=1.5), dict(time_constant_s=0.0), dict(gate_angle=0.0),
                                  dict(gate_angle=4.0), dict(jump_frames=0), dict(jump_frames=2.5),
                                  dict(track_timeout=0.0), dict(min_iou=0.0), dict(gain=float("nan")),
-                                 dict(follow_angle=0.0), dict(follow_angle=float("inf"))])
+                                 dict(follow_angle=0.0), dict(follow_angle=float("inf")), dict(velocity_gain=1.0),
+                                 dict(velocity_gain=-0.1)])
 def test_config_validation(bad):
     with pytest.raises(ValueError, match="FilterConfig"):
         FilterConfig(**bad)
@@ -142,8 +143,8 @@ def test_follow_angle_cuts_the_lag_of_a_steady_turn_and_still_smooths_noise():
     start, sigma = random_rotation(rng), math.radians(1.0)
     truth = [start @ g.rot_z(math.radians(4.0) * i) for i in range(40)]  # 4 deg per frame about the object's z
     noisy_in = [noisy(r, rng, sigma) for r in truth]
-    fixed = OrientationFilter(FilterConfig(gain=0.5, follow_angle=None))
-    follow = OrientationFilter(FilterConfig(gain=0.5, follow_angle=math.radians(10.0)))
+    fixed = OrientationFilter(FilterConfig(gain=0.5, follow_angle=None, velocity_gain=0.0))
+    follow = OrientationFilter(FilterConfig(gain=0.5, follow_angle=math.radians(10.0), velocity_gain=0.0))
     lag = {name: np.median([g.rotation_error(f.update(m), t) for m, t in zip(noisy_in, truth)][10:])
            for name, f in (("fixed", fixed), ("follow", follow))}
     # the fixed gain lags a steady turn by (1 - k) / k frames of motion: 4 deg at k = 0.5
@@ -153,3 +154,43 @@ def test_follow_angle_cuts_the_lag_of_a_steady_turn_and_still_smooths_noise():
     f = OrientationFilter(FilterConfig(gain=0.5, follow_angle=math.radians(10.0)))
     outputs = [f.update(m) for m in inputs]
     assert median_step(outputs) < median_step(inputs) / 2.0  # noise stays well below follow_angle: still smoothed
+
+
+def test_velocity_gain_follows_a_steady_turn_without_lag_and_still_smooths_noise():
+    """A steady 4 deg/frame turn (stamps at 10 Hz): the plain average (follow off) lags it by about 4 deg; with
+    the angular-velocity estimate the lag disappears while still, noisy input is still smoothed at least 2x."""
+    rng = np.random.default_rng(8)
+    start, sigma = random_rotation(rng), math.radians(1.0)
+    truth = [start @ g.rot_z(math.radians(4.0) * i) for i in range(60)]
+    noisy_in = [noisy(r, rng, sigma) for r in truth]
+    stamps = [i * 100_000_000 for i in range(60)]
+    lag = {}
+    for name, beta in (("plain", 0.0), ("velocity", 0.2)):
+        f = OrientationFilter(FilterConfig(gain=0.5, follow_angle=None, velocity_gain=beta))
+        lag[name] = np.median([g.rotation_error(f.update(m, stamp_ns=s), t)
+                               for m, t, s in zip(noisy_in, truth, stamps)][20:])
+    assert math.degrees(lag["plain"]) == pytest.approx(4.0, abs=1.0) and lag["velocity"] < 0.4 * lag["plain"]
+    f = OrientationFilter(FilterConfig(gain=0.5, follow_angle=None, velocity_gain=0.2))
+    last = None
+    for m, s in zip(noisy_in, stamps):
+        last = f.update(m, stamp_ns=s)
+    rate = np.linalg.norm(f.angular_velocity)  # rad/s: 4 deg per 0.1 s
+    assert math.degrees(rate) == pytest.approx(40.0, rel=0.15) and last is not None
+    still = random_rotation(rng)
+    inputs = [noisy(still, rng, sigma) for _ in range(60)]
+    f = OrientationFilter(FilterConfig(gain=0.5, velocity_gain=0.2))
+    outputs = [f.update(m, stamp_ns=i * 100_000_000) for i, m in enumerate(inputs)]
+    assert median_step(outputs) < median_step(inputs) / 2.0
+    f.reset()
+    assert not np.any(f.angular_velocity)
+
+
+def test_velocity_is_exact_on_a_constant_orientation_and_cleared_by_an_accepted_jump():
+    truth = random_rotation(np.random.default_rng(9))
+    f = OrientationFilter(FilterConfig(jump_frames=2, velocity_gain=0.3))
+    for i in range(10):
+        np.testing.assert_array_equal(f.update(truth, stamp_ns=i), truth)
+    turned = truth @ g.rot_x(np.pi / 2)
+    f.update(turned)
+    out = f.update(turned)  # the second consistent held-back one: the jump is accepted
+    assert g.rotation_error(out, turned) < 1e-12 and not np.any(f.angular_velocity)

@@ -27,18 +27,18 @@ def test_refine_config_follows_the_parameters_in_their_units():
     assert config.temporal_filter == "none" and config.min_confidence == 0.0
     changed = settings.with_values({"temporal_filter": "so3", "min_confidence": 0.4, "track_timeout": 2.5,
                                     "filter_gain": 0.25, "filter_gate_deg": 45.0, "filter_jump_frames": 5,
-                                    "filter_follow_deg": 12.0})
+                                    "filter_follow_deg": 12.0, "filter_velocity_gain": 0.1})
     config = changed.refine_config()
     assert (config.temporal_filter, config.min_confidence) == ("so3", 0.4)
     assert config.filter.gate_angle == pytest.approx(math.pi / 4)  # degrees in YAML, radians in the filter
     assert (config.filter.gain, config.filter.jump_frames, config.filter.track_timeout) == (0.25, 5, 2.5)
-    assert config.filter.follow_angle == pytest.approx(math.radians(12.0))
+    assert config.filter.follow_angle == pytest.approx(math.radians(12.0)) and config.filter.velocity_gain == 0.1
     assert changed.with_values({"filter_follow_deg": 0.0}).refine_config().filter.follow_angle is None  # 0 = off
 
 
 @pytest.mark.parametrize("name, value", [("min_confidence", 1.5), ("track_timeout", 0.0), ("filter_gain", 0.0),
                                          ("filter_gate_deg", 200.0), ("filter_jump_frames", 0),
-                                         ("filter_follow_deg", -1.0),
+                                         ("filter_follow_deg", -1.0), ("filter_velocity_gain", 1.0),
                                          ("temporal_filter", "kalman")])
 def test_bad_refine_parameters_are_named(name, value):
     with pytest.raises(ValueError, match=name):
