@@ -70,5 +70,6 @@ def test_dense_targets_default_to_on_only_where_every_record_has_its_depth_image
     assert resolve_dense_targets("auto", bare, "d") is False  # an older cache trains as before
     with pytest.raises(SystemExit, match="2 of 8 train records in d have no depth image.*--dense"):
         resolve_dense_targets("on", bare, "d")
-    assert train.build_parser().parse_args(["--data", "d", "--out", "o", "--stage-steps", "1,1,1"]).dense_targets == "auto"
-    assert train.build_parser().parse_args(["--data", "d", "--out", "o", "--stage-steps", "1,1,1", "--dense-targets"]).dense_targets == "on"
+    base = ["--data", "d", "--out", "o", "--stage-steps", "1,1,1"]
+    assert train.build_parser().parse_args(base).dense_targets == "auto"
+    assert train.build_parser().parse_args([*base, "--dense-targets"]).dense_targets == "on"
