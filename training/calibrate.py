@@ -283,10 +283,14 @@ def fit_unseen_offset(model: ConfidenceModel, features, labels, span: float = 6.
     z = base_logits(model, features)
     y = np.asarray(labels, dtype=np.float64).reshape(-1)
     grid = np.linspace(-span, span, steps)
-    p = sigmoid(z[None, :] + grid[:, None])
-    if len(model.isotonic_x):
-        p = np.interp(p, model.isotonic_x, model.isotonic_y)
+    p = calibrated_probability(model, z[None, :] + grid[:, None])
     return float(grid[np.argmin(np.mean((p - y) ** 2, axis=1))])
+
+
+def calibrated_probability(model: ConfidenceModel, logits) -> np.ndarray:
+    """The model's isotonic calibration (if any) of sigmoid(logits), any shape."""
+    p = sigmoid(logits)
+    return np.interp(p, model.isotonic_x, model.isotonic_y) if len(model.isotonic_x) else p
 
 
 def leave_one_category_out_offsets(model: ConfidenceModel, unseen: CalibrationData) -> dict[str, float]:
@@ -384,9 +388,7 @@ def loco_metrics(model: ConfidenceModel, held: CalibrationData, offsets: dict[st
     """ECE, AUROC and Acc at coverage of unseen-category objects with the leave-one-category-out offsets
     (objects of a category without one keep the model's offset), plus the offsets used."""
     offset = np.array([offsets.get(c, model.unseen_category_offset) for c in held.category])
-    p = sigmoid(base_logits(model, held.features) + offset)
-    if len(model.isotonic_x):
-        p = np.interp(p, model.isotonic_x, model.isotonic_y)
+    p = calibrated_probability(model, base_logits(model, held.features) + offset)
     metrics = confidence_metrics(p, held.errors, model.max_error)
     return {k: metrics[k] for k in ("n", "positive_rate", "ece", "auroc", "acc_at_coverage")} | {"offsets": offsets}
 

@@ -63,8 +63,9 @@ class FilterConfig:
     # object's MedErr 11.8 -> 14.2 deg; following from 12 deg gave 13.2 with the jitter still cut 2.3x (turn)
     # and 5.7x (orbit); 8 deg cut the turn's jitter only 1.8x, 15-20 deg raised MedErr to 13.5-13.7
     follow_angle: float | None = math.radians(12.0)
-    # 0.2: on the tuning seeds 0-2 (training.filter_eval, lite0_128 model, scratch sweep 0-0.3) it lowered the turning
-    # object's MedErr 13.2 -> 12.2 deg with the jitter still cut 2.3x (turn) and 5.2x (orbit); 0.3 added jitter
+    # 0.2: on the tuning seeds 0-2 (python -m training.filter_eval --velocity-gain G, lite0_128 model, G in 0-0.3)
+    # it lowered the turning object's MedErr 13.2 -> 12.2 deg with the jitter still cut 2.3x (turn) and 5.2x
+    # (orbit); 0.3 added jitter
     velocity_gain: float = 0.2
     jump_frames: int = 3
     track_timeout: float = 1.0
@@ -126,8 +127,7 @@ class OrientationFilter:
             return self.config.gain
         if stamp_ns is None or self._last_stamp_ns is None:
             raise ValueError("OrientationFilter: time_constant_s needs a stamp (ns) with every measurement")
-        dt = max(int(stamp_ns) - self._last_stamp_ns, 0) * 1e-9
-        return 1.0 - math.exp(-dt / tau)
+        return 1.0 - math.exp(-self._elapsed(stamp_ns) / tau)
 
     def _elapsed(self, stamp_ns: int | None) -> float:
         """Seconds since the previous update from the stamps, or 1 (one update) without them."""
