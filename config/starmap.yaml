@@ -9,6 +9,7 @@
     int8_model_path: ""         # INT8 .onnx for precision int8; "" = model_path's file with the suffix _int8.onnx
     input_size: 0               # crop side px; 0 = the model's (otherwise must equal it)
     threads: 2                  # ONNX Runtime intra-op threads
+    flip_test: false            # also run the mirrored crop and average (about 2x model time)
     detections_type: "vision_msgs"  # vision_msgs (Detection2DArray) | box_table (PointCloud2) | none (whole image)
     sync_slop: 0.05             # s, largest image/detections stamp difference paired (0 = exact only)
     sync_queue_size: 10         # messages kept per input while waiting for a partner

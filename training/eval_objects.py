@@ -41,7 +41,7 @@ from starmap_ros.core.metrics import pck_learned, pck_oracle
 from starmap_ros.core.perspective import virtual_camera_rotation
 from starmap_ros.core.symmetry import Symmetry, symmetry_aware_error
 from starmap_ros.core.viewpoint import METHODS
-from starmap_ros.runtime.model_spec import ModelSpec
+from starmap_ros.runtime.flip_test import with_flip_test
 from starmap_ros.runtime.pipeline import DecodeConfig, ModelRunner, StarMapPipeline
 from starmap_ros.runtime.results import REJECTED_PREFIX, ObjectResult, PreparedCrops
 from starmap_ros.starmap import StarMap
@@ -90,26 +90,10 @@ class EvalConfig:
                             min_keypoints=self.min_keypoints, solver=solver)
 
 
-class FlipTestRunner:
-    """A runner whose output is the mean of the crop's and the mirrored crop's (mirrored back, canview x
-    negated: a mirrored object has its canonical x negated). ``spec`` and ``run`` as ``ModelRunner``."""
-
-    def __init__(self, runner: ModelRunner):
-        self.runner = runner
-        self.spec: ModelSpec = runner.spec
-
-    def run(self, batch: np.ndarray) -> np.ndarray:
-        """(N, 5, G, G) outputs of normalised crops (N, 3, S, S)."""
-        outputs = self.runner.run(batch)
-        mirrored = self.runner.run(np.ascontiguousarray(batch[..., ::-1]))[..., ::-1].copy()
-        mirrored[:, 1] *= -1.0
-        return 0.5 * (outputs + mirrored)
-
-
 def evaluation_pipeline(runner: ModelRunner, templates: dict[str, Template], config: EvalConfig
                         ) -> StarMapPipeline:
     """The node's pipeline over ``runner`` (flip-tested when asked) with the data's templates for the ids."""
-    model = FlipTestRunner(runner) if config.flip_test else runner
+    model = with_flip_test(runner, config.flip_test)
     return StarMap.from_runner(model, config.decode_config(), templates=templates).pipeline
 
 

@@ -18,6 +18,11 @@ Acc@pi/6 among those costing at most ``--max-cost`` times the reference per crop
 ``--baseline NAME=REPORT[,REPORT...]`` adds accuracy-only rows for a model the node does not run (the viewpoint
 classifier of ``training.evaluate_classifier``, the paper's peer baseline: torch, not exported): its report's
 single rotation key is read in place of "predicted/depth", it gets no ONNX latency and is never chosen.
+
+``--flip-model NAME=ONNX:REPORT[,REPORT...]`` adds a row for an ONNX model run with the flip test (node parameter
+``flip_test: true``; reports of ``training.evaluate --flip-test``): it is timed as the node runs it (the crop and
+the mirrored crop, ``runtime.flip_test``) and shown beside the others, but not chosen: the choice is the node's
+default configuration.
 """
 
 from __future__ import annotations
@@ -44,15 +49,17 @@ class Candidate:
     name: str
     model: str
     reports: tuple[str, ...]
+    flip: bool = False  # timed and evaluated with the flip test (runtime.flip_test)
 
 
-def parse_candidate(text: str) -> Candidate:
+def parse_candidate(text: str, flip: bool = False) -> Candidate:
     """``NAME=ONNX:REPORT[,REPORT...]`` -> Candidate; ValueError naming the expected form."""
     name, _, rest = text.partition("=")
     model, _, reports = rest.partition(":")
     if not name or not model.endswith(".onnx") or not reports:
-        raise ValueError(f"--model {text!r}: expected NAME=MODEL.onnx:REPORT_DIR[,REPORT_DIR...]")
-    return Candidate(name, model, tuple(r for r in reports.split(",") if r))
+        option = "--flip-model" if flip else "--model"
+        raise ValueError(f"{option} {text!r}: expected NAME=MODEL.onnx:REPORT_DIR[,REPORT_DIR...]")
+    return Candidate(name, model, tuple(r for r in reports.split(",") if r), flip)
 
 
 def parse_baseline(text: str) -> tuple[str, tuple[str, ...]]:
@@ -90,11 +97,15 @@ def split_figures(entry: dict) -> dict[str, float]:
     return out
 
 
-def interleaved_latency_ms(models: dict[str, str], runs: int, threads: int) -> dict[str, float]:
-    """Name -> median ms per batch-1 crop, every model run once per round on the same random crop."""
+def interleaved_latency_ms(models: dict[str, str], runs: int, threads: int,
+                           flipped: frozenset[str] = frozenset()) -> dict[str, float]:
+    """Name -> median ms per batch-1 crop, every model run once per round on the same random crop; the names in
+    ``flipped`` run flip-tested (two model calls per crop)."""
+    from starmap_ros.runtime.flip_test import with_flip_test
     from starmap_ros.runtime.session import StarMapSession
 
-    sessions = {name: StarMapSession(path, threads=threads) for name, path in models.items()}
+    sessions = {name: with_flip_test(StarMapSession(path, threads=threads), name in flipped)
+                for name, path in models.items()}
     crops = {name: np.random.default_rng(0).standard_normal((1, 3, s.input_size, s.input_size)).astype(np.float32)
              for name, s in sessions.items()}
     times: dict[str, list[float]] = {name: [] for name in sessions}
@@ -111,7 +122,7 @@ def choose(rows: list[dict], reference: str, max_cost: float) -> str | None:
     """The most accurate row (symmetry-aware test Acc@pi/6) costing at most ``max_cost`` x the reference."""
     ref_ms = next(r["ms_per_crop"] for r in rows if r["name"] == reference)
     eligible = [r for r in rows if r["ms_per_crop"] is not None and r["ms_per_crop"] <= max_cost * ref_ms
-                and "test" in r["splits"]]
+                and "test" in r["splits"] and not r.get("flip")]
     if not eligible:
         return None
     return max(eligible, key=lambda r: r["splits"]["test"]["sym_acc_pi6"])["name"]
@@ -125,7 +136,8 @@ def render(rows: list[dict], reference: str, max_cost: float, chosen: str | None
     body = []
     for r in rows:
         timed = r["ms_per_crop"] is not None
-        line = [r["name"] + ("" if timed else " (baseline, not for the node)"),
+        label = " (node flip_test: true)" if r.get("flip") else "" if timed else " (baseline, not for the node)"
+        line = [r["name"] + label,
                 f"{r['ms_per_crop']:.2f}" if timed else "-", f"{r['cost']:.2f}" if timed else "-"]
         for split in SPLITS:
             f = r["splits"].get(split)
@@ -147,6 +159,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", action="append", required=True, help="NAME=MODEL.onnx:REPORT_DIR[,REPORT_DIR...]")
     p.add_argument("--baseline", action="append", default=[],
                    help="NAME=REPORT_DIR[,REPORT_DIR...]: an accuracy-only row (training.evaluate_classifier reports)")
+    p.add_argument("--flip-model", action="append", default=[],
+                   help="NAME=MODEL.onnx:REPORT_DIR[,REPORT_DIR...]: a row timed and evaluated with the flip test "
+                        "(training.evaluate --flip-test reports); shown, never chosen")
     p.add_argument("--reference", required=True, help="NAME of the row the cost is relative to (today's model)")
     p.add_argument("--max-cost", type=float, default=4.0, help="largest allowed cost per crop over the reference")
     p.add_argument("--runs", type=int, default=200, help="interleaved timing rounds")
@@ -155,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         candidates = [parse_candidate(text) for text in args.model]
+        candidates += [parse_candidate(text, flip=True) for text in args.flip_model]
         baselines = [parse_baseline(text) for text in args.baseline]
     except ValueError as error:
         print(f"model_table: {error}", file=sys.stderr)
@@ -162,8 +178,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.reference not in {c.name for c in candidates}:
         print(f"model_table: --reference {args.reference!r} is not one of the --model names", file=sys.stderr)
         return 2
-    latency = interleaved_latency_ms({c.name: c.model for c in candidates}, args.runs, args.threads)
-    rows = [{"name": c.name, "model": c.model, "ms_per_crop": latency[c.name],
+    latency = interleaved_latency_ms({c.name: c.model for c in candidates}, args.runs, args.threads,
+                                     frozenset(c.name for c in candidates if c.flip))
+    rows = [{"name": c.name, "model": c.model, "flip": c.flip, "ms_per_crop": latency[c.name],
              "cost": latency[c.name] / latency[args.reference],
              "splits": {s: split_figures(e) for s, e in merged_splits(c.reports).items() if s in SPLITS}}
             for c in candidates]

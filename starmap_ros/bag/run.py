@@ -40,6 +40,7 @@ from starmap_ros.bag.storage import BagError
 from starmap_ros.bag.writer import BagWriter, atomic_directory
 from starmap_ros.core.geometry import quaternion_from_matrix
 from starmap_ros.ros.parameters import frame_refiner
+from starmap_ros.runtime.flip_test import FlipTestRunner, with_flip_test
 from starmap_ros.runtime.package_files import resolve_model_path
 from starmap_ros.runtime.session import ModelLoadError, StarMapSession
 from starmap_ros.starmap import StarMap
@@ -75,13 +76,14 @@ def output_topics(node_name: str = NODE_NAME) -> dict[str, str]:
     return {f"/{node_name}/{name}": msgtype for name, msgtype in OUTPUT_TYPES.items()}
 
 
-def open_session(settings, options: RunOptions) -> StarMapSession:
-    """The model of ``options.model`` or the parameter ``model_path``; BagError with the fix otherwise."""
+def open_session(settings, options: RunOptions) -> StarMapSession | FlipTestRunner:
+    """The model of ``options.model`` or the parameter ``model_path`` (flip-tested when the parameter
+    ``flip_test`` is set); BagError with the fix otherwise."""
     threads = options.threads or settings.threads
     try:
         # --model wins; otherwise the node's parameters decide, precision (fp32 / int8) included.
         path = resolve_model_path(options.model) if options.model else settings.model_file()
-        return StarMapSession(path, threads=threads)
+        return with_flip_test(StarMapSession(path, threads=threads), settings.flip_test)
     except (FileNotFoundError, ModelLoadError) as error:
         raise BagError(f"cannot load the model: {error} (pass --model MODEL.onnx)") from error
 

@@ -13,6 +13,7 @@ from rclpy.exceptions import InvalidParameterTypeException, ParameterException
 from starmap_ros.ros.detection_messages import boxes_from_box_table, boxes_from_detection2d_array
 from starmap_ros.ros.parameter_sources import given_parameter_names, unknown_parameter_names
 from starmap_ros.ros.parameters import SPECS, NodeSettings, declare_parameters
+from starmap_ros.runtime.flip_test import FlipTestRunner, with_flip_test
 from starmap_ros.runtime.session import ModelLoadError, StarMapSession
 
 
@@ -60,8 +61,9 @@ def detections_interface(kind: str):
     return None, None
 
 
-def load_model(settings: NodeSettings) -> StarMapSession:
-    """The ONNX session of ``model_path`` / ``precision``, checked against ``input_size``."""
+def load_model(settings: NodeSettings) -> StarMapSession | FlipTestRunner:
+    """The ONNX session of ``model_path`` / ``precision``, checked against ``input_size``; wrapped in the flip
+    test (``runtime.flip_test``) when ``flip_test`` is set."""
     try:
         path = settings.model_file()
         session = StarMapSession(path, threads=settings.threads)
@@ -71,4 +73,4 @@ def load_model(settings: NodeSettings) -> StarMapSession:
     if settings.input_size and settings.input_size != session.input_size:
         raise StartupError(f"parameter input_size = {settings.input_size} but the model {path} takes "
                            f"{session.input_size} px crops: set input_size to 0 or {session.input_size}")
-    return session
+    return with_flip_test(session, settings.flip_test)

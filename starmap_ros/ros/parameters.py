@@ -56,6 +56,8 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("input_size", 0, "crop side in pixels; 0 = the model's, otherwise it must equal the model's",
               read_only=True, limits=(0, 2048)),
     ParamSpec("threads", 2, "ONNX Runtime intra-op threads", read_only=True, limits=(1, 64)),
+    ParamSpec("flip_test", False, "also run each crop mirrored left-right and average the two outputs "
+              "(test-time augmentation: a few points of Acc@pi/6 for about 2x the model time)", read_only=True),
     ParamSpec("detections_type", "vision_msgs", "type of the 'detections' topic: vision_msgs "
               "(Detection2DArray), box_table (PointCloud2 box table) or none (the whole image is one object)",
               read_only=True, choices=DETECTIONS_TYPES),
@@ -159,6 +161,7 @@ class NodeSettings:
     int8_model_path: str
     input_size: int
     threads: int
+    flip_test: bool
     detections_type: str
     sync_slop: float
     sync_queue_size: int

@@ -19,6 +19,7 @@ from starmap_ros.core.boxes import Boxes
 from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS
 from starmap_ros.ros.result_messages import PinholeCamera, pose_array_message
 from starmap_ros.ros.vision_msgs_types import vision_msgs_typestore
+from starmap_ros.runtime.flip_test import FlipTestRunner
 from starmap_ros.runtime.pipeline import StarMapPipeline
 from starmap_ros.runtime.session import StarMapSession
 from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, tiny_model, write_bag
@@ -259,3 +260,27 @@ def test_cli_errors_are_one_clear_line(setup, tmp_path, capsys):
     assert cli_main(["run", str(bag), "--out", str(tmp_path / "o"), "--model", str(model), "--quiet"]) == 0
     assert cli_main(["run", str(bag), "--out", str(tmp_path / "o"), "--model", str(model)]) == 2
     assert "exists already" in capsys.readouterr().err
+
+
+def test_flip_test_parameter_runs_the_mirrored_crop_too(setup, tmp_path):
+    root, model, scenes = setup
+    bag = write_bag(tmp_path / "in", scenes)
+    params = tmp_path / "p.yaml"
+    params.write_text("starmap_node:\n  ros__parameters:\n    flip_test: true\n")
+    summary = _run(bag, tmp_path / "out", model, params)
+    assert summary["frames"]["processed"] == len(scenes)
+    flipped = StarMapPipeline(FlipTestRunner(StarMapSession(model, threads=2)))
+    plain = StarMapPipeline(StarMapSession(model, threads=2))
+    records = _records(tmp_path / "out")
+    want, plain_rot = [], []
+    for scene in scenes:
+        boxes = Boxes(scene.boxes, np.ones(len(scene.boxes)), scene.class_ids)
+        want += flipped.process(scene.image, boxes).objects
+        plain_rot += [_rotation(obj) for obj in plain.process(scene.image, boxes).objects]
+    got = [r.get("rotation_optical") for r in records]
+    assert got == [_rotation(obj) for obj in want] and any(r is not None for r in got)
+    assert got != plain_rot  # the mirrored pass (canview x negated) changed the orientations
+
+
+def _rotation(obj):
+    return obj.rotation_optical.tolist() if obj.has_estimate else None

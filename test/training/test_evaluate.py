@@ -13,14 +13,12 @@ from starmap_ros import StarMap
 from starmap_ros.core.boxes import Boxes
 from starmap_ros.core.geometry import rotation_error
 from starmap_ros.core.keypoint_ids import load_templates, templates_to_json
-from starmap_ros.runtime.model_spec import ModelSpec
 from starmap_ros.runtime.package_files import resolve_model_path
 from starmap_ros.runtime.session import StarMapSession
 from test.training.test_train_e2e import make_fake_cache
 from training.dataset import load_rgb
 from training.eval_objects import (
     EvalConfig,
-    FlipTestRunner,
     decode_variants,
     evaluate_records,
     evaluation_pipeline,
@@ -97,22 +95,3 @@ def test_a_box_the_node_rejects_is_a_failure(cache, runner):
     assert overall["n"] == 2 and overall["n_failed"] >= 1
 
 
-class _BlockMeanRunner:
-    """Output = every channel the 4 x 4 block mean of input channel 0: it commutes with a mirror."""
-
-    spec = ModelSpec(8, 2)
-
-    def run(self, batch: np.ndarray) -> np.ndarray:
-        pooled = batch[:, 0].reshape(len(batch), 2, 4, 2, 4).mean(axis=(2, 4))
-        return np.repeat(pooled[:, None], 5, axis=1)
-
-
-def test_flip_test_averages_with_the_mirrored_crop():
-    batch = np.arange(2 * 3 * 8 * 8, dtype=np.float32).reshape(2, 3, 8, 8)
-    plain = _BlockMeanRunner().run(batch)
-    flipped = FlipTestRunner(_BlockMeanRunner()).run(batch)
-    # Mirroring commutes with the block mean, so every channel but canview x is unchanged; canview x is
-    # negated in the mirrored pass, so the average is zero.
-    np.testing.assert_allclose(flipped[:, [0, 2, 3, 4]], plain[:, [0, 2, 3, 4]])
-    np.testing.assert_allclose(flipped[:, 1], 0.0, atol=1e-5)
-    assert np.abs(plain[:, 1]).max() > 1.0

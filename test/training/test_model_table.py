@@ -84,3 +84,17 @@ def test_a_chain_reads_as_one_curve(tmp_path):
     assert [(p["run"], float(p["hours"])) for p in points] == [("first", 0.1), ("first", 1.0), ("second", 1.5)]
     alone = val_curve.read_curve(second, val_curve.chain_offset_s(second, {second}))
     assert alone.hours == (0.5,)  # its parent not listed: no offset
+
+
+def test_a_flip_test_row_is_timed_flip_tested_and_never_chosen(tmp_path):
+    model = build_tiny_model(tmp_path / "m.onnx", input_size=128, output_size=32)
+    plain = write_report(tmp_path / "plain", {"test": (0.4, 0.5)})
+    flipped = write_report(tmp_path / "flip", {"test": (0.6, 0.7)})
+    args = ["--out", str(tmp_path / "out"), "--runs", "21", "--threads", "1", "--reference", "m",
+            "--model", f"m={model}:{plain}", "--flip-model", f"m_flip={model}:{flipped}"]
+    assert model_table.main(args) == 0
+    result = json.loads((tmp_path / "out" / "model_table.json").read_text())
+    rows = {r["name"]: r for r in result["rows"]}
+    assert result["chosen"] == "m" and rows["m_flip"]["flip"] and not rows["m"]["flip"]
+    assert rows["m_flip"]["cost"] > 1.2  # two model calls per crop (interleaved medians of the same model)
+    assert "m_flip (node flip_test: true)" in (tmp_path / "out" / "model_table.md").read_text()
