@@ -59,6 +59,27 @@ campaign-train: campaign-data
 	$(PY) -m training.train --data $(CAMPAIGN_DATA) --out $(CAMPAIGN_RUN) $(CAMPAIGN_FLAGS) \
 		--time-budget-minutes $(CAMPAIGN_MINUTES) --stage-fractions 0.1,0.2,0.7 --seed 0
 
+## make campaign-data-dense / campaign-finetune: the chain's second run. It starts from campaign-train's weights
+## (--init-from) with the recipe docs/ablation.md chose (dense targets, all heads from step 0, RMSprop, CanView
+## weight 10) on data regenerated with depth images and the FlightGear meshes (same seed: the same procedural
+## test / novel objects as campaign-data).
+CAMPAIGN_DENSE_DATA := data/synthetic/campaign_dense
+CAMPAIGN2_RUN ?= runs/lite0_d1
+CAMPAIGN2_MINUTES ?= 100
+CAMPAIGN2_FLAGS := --preset lite0_128 --batch-size 16 --workers 1 --threads 2 --optimizer rmsprop --lr 2.5e-4 \
+	--warmup-steps 300 --schedule step --lr-drop-at 0.8 --lr-drop-factor 0.1 --fold-symmetry --canview-weight 10 \
+	--dense-targets on --curriculum none --channels-last --image-cache memmap \
+	--val-samples 300 --val-every 800 --no-progress
+.PHONY: campaign-data-dense campaign-finetune
+campaign-data-dense: venv
+	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_DENSE_DATA) --train 20000 --val 500 --test 1000 \
+		--novel 1000 --size 256 --seed 0 --workers 2 --dense --real-meshes data/meshes --real-split train \
+		--real-views 40 --real-val-views 2 --real-sources torcs,redeclipse,morse,flightgear_ai,flightgear_base --quiet
+	$(PY) -m training.cache_memmap --data $(CAMPAIGN_DENSE_DATA) --splits train val
+campaign-finetune: campaign-data-dense
+	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CAMPAIGN2_RUN) $(CAMPAIGN2_FLAGS) \
+		--init-from $(CAMPAIGN_RUN)/last.pt --time-budget-minutes $(CAMPAIGN2_MINUTES) --seed 0
+
 ## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
 ## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.
 CLASSIFIER_RUN ?= runs/classifier_c1
@@ -77,7 +98,8 @@ classifier-eval: venv
 
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above.
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
-## real-mesh splits (make eval-realmesh's data), times them side by side with the previous shipped model
+## real-mesh splits (make eval-realmesh's data) and FP32 with the flip test (node parameter flip_test) on test / novel,
+## times them side by side with the previous shipped model
 ## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
 ## The confidence model is fitted afterwards by make confidence.
 DATA := $(CAMPAIGN_DATA)
@@ -103,6 +125,8 @@ model: venv
 		--out reports/model_int8 --latency-runs 50 --no-progress
 	$(PY) -m training.evaluate --model $(MODEL) --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
 		--out reports/model_realmesh --latency-runs 0 --no-progress
+	$(PY) -m training.evaluate --model $(MODEL) --data $(DATA) --split test novel --out reports/model_fp32_flip \
+		--flip-test --latency-runs 0 --no-progress
 	$(MAKE) model-card
 ## make model-card: the table, the validation curve and the card from the reports make model, model-reference and
 ## classifier-eval wrote (no export or evaluation), then the confidence section from make confidence's reports.
@@ -113,6 +137,7 @@ model-card: venv
 		--model cpu_small_v1_int8=$(REF)_int8.onnx:reports/ref_v1_int8 \
 		--model lite0_128=$(MODEL):reports/model_realmesh,reports/model_fp32 \
 		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
+		--flip-model lite0_128_flip=$(MODEL):reports/model_fp32_flip \
 		--baseline classifier_lite0_128=reports/classifier_realmesh,reports/classifier_fp32
 	$(PY) -m training.val_curve --run $(RUN) --out docs/val_curves.png
 	$(if $(wildcard $(CLASSIFIER_RUN)/val_log.csv),$(PY) -m training.val_curve --run $(RUN) --run $(CLASSIFIER_RUN) \
