@@ -268,7 +268,8 @@ def tune_bag(bag, gt_bag, param_specs: list[str], metric: str, out, params=None,
         fingerprint = {"bag": str(Path(bag).resolve()), "model": str(Path(session.path).resolve()),
                        "crop_scale": base.crop_scale, "min_box_size": base.min_box_size,
                        "max_detections": base.max_detections, "inputs": inputs.topics(),
-                       "live_sync": options.live_sync, "assumed_hfov_deg": settings.assumed_hfov_deg}
+                       "live_sync": options.live_sync, "assumed_hfov_deg": settings.assumed_hfov_deg,
+                       "flip_test": settings.flip_test}
         cached = load_cache(cache, fingerprint) if cache and Path(cache).is_file() else None
         accounting = None
         if cached is None:
