@@ -96,18 +96,22 @@ classifier-eval: venv
 	$(PY) -m training.evaluate_classifier --checkpoint $(CLASSIFIER_RUN)/last.pt --data $(REALMESH_DATA) \
 		--split realmesh realmesh_novel --out reports/classifier_realmesh --latency-runs 0 --no-progress
 
-## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above.
+## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above,
+## a chain of two runs: campaign-train, then campaign-finetune from its weights.
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
 ## real-mesh splits (make eval-realmesh's data) and FP32 with the flip test (node parameter flip_test) on test / novel,
 ## times them side by side with the previous shipped model
 ## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
 ## The confidence model is fitted afterwards by make confidence.
 DATA := $(CAMPAIGN_DATA)
-RUN ?= $(CAMPAIGN_RUN)
+RUN ?= $(CAMPAIGN2_RUN)
+# the runs of the shipped chain for the validation curves (the first run drawn before the second)
+CHAIN_RUNS = $(if $(filter-out $(CAMPAIGN_RUN),$(RUN)),--run $(CAMPAIGN_RUN)) --run $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
 REF := bench/reference/starmap_cpu_small_v1
-data: campaign-data
+data: campaign-data campaign-data-dense
 train: campaign-train
+	$(MAKE) campaign-finetune
 .PHONY: model-reference
 model-reference: venv
 	$(PY) -m training.evaluate --model $(REF).onnx --data $(DATA) --split test novel --out reports/ref_v1_fp32 \
@@ -139,23 +143,29 @@ model-card: venv
 		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
 		--flip-model lite0_128_flip=$(MODEL):reports/model_fp32_flip \
 		--baseline classifier_lite0_128=reports/classifier_realmesh,reports/classifier_fp32
-	$(PY) -m training.val_curve --run $(RUN) --out docs/val_curves.png
-	$(if $(wildcard $(CLASSIFIER_RUN)/val_log.csv),$(PY) -m training.val_curve --run $(RUN) --run $(CLASSIFIER_RUN) \
+	$(PY) -m training.val_curve $(CHAIN_RUNS) --out docs/val_curves.png
+	$(if $(wildcard $(CLASSIFIER_RUN)/val_log.csv),$(PY) -m training.val_curve $(CHAIN_RUNS) --run $(CLASSIFIER_RUN) \
 		--out docs/val_curves_classifier.png,@echo "no $(CLASSIFIER_RUN): run make campaign-classifier")
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
-		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): one 125-minute run on \
-2 CPU cores; its validation curve (docs/val_curves.png) levelled off near Acc@pi/6 0.50 in the last half hour as \
-the cosine schedule ran out, so more of the same schedule will not reach the aim: longer runs with more data (the \
-FlightGear meshes), a larger preset on a GPU, or a new run of the chain (--init-from) at a fresh learning rate." \
-		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder, data and 125-minute \
-budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), beats this model on every split \
-of the table above, most on precision (test Acc@pi/18 0.526 against 0.116): StarMap's orientation comes from peaks \
-on a 32 x 32 grid with canview and depth read at them and a similarity fit, each a source of error at this budget, \
-while the classifier regresses the angles from the pretrained global features. The synthetic categories share one \
-canonical frame (front -y, up z), which also lets it transfer to novel categories here. The node keeps StarMap \
-(keypoints, a category-agnostic 3D interface); the classifier is training-only." \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of two runs \
+on 2 CPU cores (125 + 100 min). The second (dense targets, all heads from step 0, RMSprop, CanView weight 10, the \
+FlightGear meshes added) raised symmetry-aware test Acc@pi/6 from 0.594 to 0.658 and held-out real meshes from \
+0.426 to 0.551; its validation Acc@pi/6 (docs/val_curves.png; its validation set adds FlightGear views, so the \
+two runs' curves are not on one scale) rose until the learning-rate drop at 80 min and then held level, so the next steps are a third link (--init-from runs/lite0_d1) or a larger preset on a GPU." \
+		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
+data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), still beats \
+this model on the procedural splits with less training (test symmetry-aware Acc@pi/6 0.745 against 0.658, \
+Acc@pi/18 0.526 against 0.156, novel 0.459 against 0.281) and is level on held-out real meshes (0.546 against \
+0.551; the classifier's data had no FlightGear meshes, this model's second run had). StarMap's orientation comes \
+from peaks on a 32 x 32 grid with canview and depth read at them and a similarity fit, each a source of error at \
+this budget, while the classifier regresses the angles from the pretrained global features. The synthetic \
+categories share one canonical frame (front -y, up z), which also lets it transfer to novel categories here. The \
+node keeps StarMap (keypoints, a category-agnostic 3D interface); the classifier is training-only." \
+		--limitation "The flip test (node parameter flip_test, the row lite0_128_flip) adds 0.5 points of test and 1.2 \
+of novel Acc@pi/6 for about twice the model time; it stays off by default, and the confidence file was fitted \
+without it." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \
 		--limitation "Rotationally symmetric objects (bottles, round tables, boxes) have no unique azimuth. This model \

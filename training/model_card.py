@@ -140,9 +140,16 @@ def _curriculum_line(train: dict[str, Any]) -> str:
     budget = (f"stage shares {train.get('stage_fractions')} of a {train.get('time_budget_minutes')} min wall-clock "
               "budget" if train.get("time_budget_minutes") else
               f"stage steps {train.get('stage_steps')} / epochs {train.get('stage_epochs')}")
+    if train.get("curriculum") == "none":
+        minutes = train.get("time_budget_minutes")
+        budget = f"a {minutes} min wall-clock budget" if minutes else f"stage steps {train.get('stage_steps')}"
+        start = "every head trained from step 0"
+    else:
+        start = f"starting in stage {train.get('start_stage', 1)}"
     if train.get("init_from"):
-        return (f"- Fine-tuning: weights of `{train['init_from']}`, fresh optimiser and schedule, starting in stage "
-                f"{train.get('start_stage', 1)}; {budget}.")
+        return f"- Fine-tuning: weights of `{train['init_from']}`, fresh optimiser and schedule, {start}; {budget}."
+    if train.get("curriculum") == "none":
+        return f"- No curriculum: {start}; {budget}."
     return f"- Curriculum: stage 1 starmap, stage 2 + canview, stage 3 + depth; {budget}."
 
 
@@ -215,7 +222,7 @@ def _data_lines(data: str) -> list[str]:
     return [
         f"- Synthetic data from `python -m training.synthetic.generate --out {data} --train {cfg['train']} "
         f"--val {cfg['val']} --test {cfg['test']} --novel {cfg['novel']} --size {cfg['size']} --seed {cfg['seed']}"
-        f"{real}` ({cfg['image_format']} images).",
+        f"{' --dense' if cfg.get('dense') else ''}{real}` ({cfg['image_format']} images).",
         f"- Splits: {sizes}. Seen categories: {', '.join(cfg['seen_categories'])}. Novel (never trained on): "
         f"{', '.join(cfg['novel_categories'])}.",
         *_real_mesh_lines(manifest),

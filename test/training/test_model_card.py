@@ -43,3 +43,13 @@ def test_a_section_file_becomes_a_level_two_heading(tmp_path):
     assert text.splitlines()[0] == "## Accuracy and latency" and "### Sub" in text and f"(`{path}`)" in text
     with pytest.raises(SystemExit, match="does not exist"):
         model_card._section_text(str(tmp_path / "missing.md"))
+
+
+def test_a_run_without_curriculum_is_described_as_such():
+    base = {"curriculum": "none", "time_budget_minutes": 100.0, "stage_fractions": [0.2, 0.2, 0.6]}
+    tuned = model_card._curriculum_line({**base, "init_from": "runs/a/last.pt"})
+    assert "weights of `runs/a/last.pt`" in tuned and "every head trained from step 0; a 100.0 min" in tuned
+    assert "stage" not in tuned  # no stage shares or start stage for a run without stages
+    assert model_card._curriculum_line(base).startswith("- No curriculum: every head")
+    staged = model_card._curriculum_line({**base, "curriculum": "stages", "init_from": "r/last.pt", "start_stage": 3})
+    assert "starting in stage 3; stage shares [0.2, 0.2, 0.6]" in staged
