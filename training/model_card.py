@@ -305,14 +305,16 @@ def build_card(args: argparse.Namespace) -> str:
         "## Accuracy", "", *_aim_lines(fp32), "",
         "Reproduce the tables with the commands in each section's heading line "
         "(`python -m training.evaluate ...`).", "",
-        "### FP32 (ONNX Runtime)", "", f"`python -m training.evaluate --model {args.model} --data {data} "
-        f"--split test novel --out {args.fp32_report}`", "", _report_body(args.fp32_report), "",
+        "### FP32 (ONNX Runtime)", "", f"`python -m training.evaluate --model {args.model} "
+        f"--data {fp32.get('data', data)} --split test novel --out {args.fp32_report}`", "",
+        _report_body(args.fp32_report), "",
     ]
     if args.int8_report:
         int8_model = args.model.replace(".onnx", "_int8.onnx")
+        int8_data = _load_json(os.path.join(args.int8_report, "report.json")).get("data", data)
         parts += ["### INT8 (static QDQ, ONNX Runtime)", "", f"`python -m training.evaluate --model {int8_model} "
-                  f"--data {data} --split test novel --out {args.int8_report}`", "", _report_body(args.int8_report),
-                  ""]
+                  f"--data {int8_data} --split test novel --out {args.int8_report}`", "",
+                  _report_body(args.int8_report), ""]
     for path in args.section:
         parts += [_section_text(path), ""]
     if args.confidence_report:
