@@ -136,19 +136,21 @@ def run_chain(run: str) -> list[str]:
         chain.insert(0, parent_run)
 
 
+def _budget_words(train: dict[str, Any], staged: bool) -> str:
+    minutes = train.get("time_budget_minutes")
+    if not staged:
+        return f"a {minutes} min wall-clock budget" if minutes else f"stage steps {train.get('stage_steps')}"
+    return (f"stage shares {train.get('stage_fractions')} of a {minutes} min wall-clock budget" if minutes else
+            f"stage steps {train.get('stage_steps')} / epochs {train.get('stage_epochs')}")
+
+
 def _curriculum_line(train: dict[str, Any]) -> str:
-    budget = (f"stage shares {train.get('stage_fractions')} of a {train.get('time_budget_minutes')} min wall-clock "
-              "budget" if train.get("time_budget_minutes") else
-              f"stage steps {train.get('stage_steps')} / epochs {train.get('stage_epochs')}")
-    if train.get("curriculum") == "none":
-        minutes = train.get("time_budget_minutes")
-        budget = f"a {minutes} min wall-clock budget" if minutes else f"stage steps {train.get('stage_steps')}"
-        start = "every head trained from step 0"
-    else:
-        start = f"starting in stage {train.get('start_stage', 1)}"
+    staged = train.get("curriculum") != "none"
+    budget = _budget_words(train, staged)
+    start = f"starting in stage {train.get('start_stage', 1)}" if staged else "every head trained from step 0"
     if train.get("init_from"):
         return f"- Fine-tuning: weights of `{train['init_from']}`, fresh optimiser and schedule, {start}; {budget}."
-    if train.get("curriculum") == "none":
+    if not staged:
         return f"- No curriculum: {start}; {budget}."
     return f"- Curriculum: stage 1 starmap, stage 2 + canview, stage 3 + depth; {budget}."
 
