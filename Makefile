@@ -80,6 +80,17 @@ campaign-finetune: campaign-data-dense
 	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CAMPAIGN2_RUN) $(CAMPAIGN2_FLAGS) \
 		--init-from $(CAMPAIGN_RUN)/last.pt --time-budget-minutes $(CAMPAIGN2_MINUTES) --seed 0
 
+## make campaign-finetune2: the chain's third run, the same recipe and data again from the second run's weights
+## (validation rose until the second run's learning-rate drop: the recipe had not converged in one sitting). It reuses
+## campaign-finetune's data (make train has just made it) instead of generating it again.
+CAMPAIGN3_RUN ?= runs/lite0_d2
+CAMPAIGN3_MINUTES ?= 100
+.PHONY: campaign-finetune2
+campaign-finetune2: venv
+	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
+	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CAMPAIGN3_RUN) $(CAMPAIGN2_FLAGS) \
+		--init-from $(CAMPAIGN2_RUN)/last.pt --time-budget-minutes $(CAMPAIGN3_MINUTES) --seed 0
+
 ## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
 ## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.
 CLASSIFIER_RUN ?= runs/classifier_c1
@@ -97,21 +108,23 @@ classifier-eval: venv
 		--split realmesh realmesh_novel --out reports/classifier_realmesh --latency-runs 0 --no-progress
 
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above,
-## a chain of two runs: campaign-train, then campaign-finetune from its weights.
+## a chain of three runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those.
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
 ## real-mesh splits (make eval-realmesh's data) and FP32 with the flip test (node parameter flip_test) on test / novel,
 ## times them side by side with the previous shipped model
 ## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
 ## The confidence model is fitted afterwards by make confidence.
 DATA := $(CAMPAIGN_DATA)
-RUN ?= $(CAMPAIGN2_RUN)
-# the runs of the shipped chain for the validation curves (the first run drawn before the second)
-CHAIN_RUNS = $(if $(filter-out $(CAMPAIGN_RUN),$(RUN)),--run $(CAMPAIGN_RUN)) --run $(RUN)
+RUN ?= $(CAMPAIGN3_RUN)
+# the runs of the shipped chain for the validation curves, in chain order (the third run's chain holds all three)
+CHAIN_RUNS = $(if $(filter-out $(CAMPAIGN_RUN),$(RUN)),--run $(CAMPAIGN_RUN)) \
+	$(if $(filter $(CAMPAIGN3_RUN),$(RUN)),--run $(CAMPAIGN2_RUN)) --run $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
 REF := bench/reference/starmap_cpu_small_v1
 data: campaign-data campaign-data-dense
 train: campaign-train
 	$(MAKE) campaign-finetune
+	$(MAKE) campaign-finetune2
 .PHONY: model-reference
 model-reference: venv
 	$(PY) -m training.evaluate --model $(REF).onnx --data $(DATA) --split test novel --out reports/ref_v1_fp32 \
@@ -149,21 +162,24 @@ model-card: venv
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
-		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of two runs \
-on 2 CPU cores (125 + 100 min). The second (dense targets, all heads from step 0, RMSprop, CanView weight 10, the \
-FlightGear meshes added) raised symmetry-aware test Acc@pi/6 from 0.594 to 0.658 and held-out real meshes from \
-0.426 to 0.551; its validation Acc@pi/6 (docs/val_curves.png; its validation set adds FlightGear views, so the \
-two runs' curves are not on one scale) rose until the learning-rate drop at 80 min and then held level, so the next steps are a third link (--init-from runs/lite0_d1) or a larger preset on a GPU." \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of three runs \
+on 2 CPU cores (125 + 100 + 100 min). The second (dense targets, all heads from step 0, RMSprop, CanView weight 10, \
+the FlightGear meshes added) raised symmetry-aware test Acc@pi/6 from 0.594 to 0.658 and held-out real meshes from \
+0.426 to 0.551; the third, the same recipe again from the second's weights, to 0.701 (Acc@pi/18 0.156 -> 0.189, \
+MedErr 21.8 -> 19.3 deg) and 0.562, with novel categories level (0.281 -> 0.280). Validation (docs/val_curves.png; \
+the second and third runs' validation set adds FlightGear views, so the first run's curve is not on their scale) \
+ended each fine-tuning run higher than the last (0.553, then 0.570), so a fourth link (--init-from runs/lite0_d2) \
+or a larger preset on a GPU are the next steps." \
 		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
 data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), still beats \
-this model on the procedural splits with less training (test symmetry-aware Acc@pi/6 0.745 against 0.658, \
-Acc@pi/18 0.526 against 0.156, novel 0.459 against 0.281) and is level on held-out real meshes (0.546 against \
-0.551; the classifier's data had no FlightGear meshes, this model's second run had). StarMap's orientation comes \
+this model on the procedural splits with less training (test symmetry-aware Acc@pi/6 0.745 against 0.701, \
+Acc@pi/18 0.526 against 0.189, novel 0.459 against 0.280) and is 1.6 points behind it on held-out real meshes \
+(0.546 against 0.562; the classifier's data had no FlightGear meshes, this model's second and third runs had). StarMap's orientation comes \
 from peaks on a 32 x 32 grid with canview and depth read at them and a similarity fit, each a source of error at \
 this budget, while the classifier regresses the angles from the pretrained global features. The synthetic \
 categories share one canonical frame (front -y, up z), which also lets it transfer to novel categories here. The \
 node keeps StarMap (keypoints, a category-agnostic 3D interface); the classifier is training-only." \
-		--limitation "The flip test (node parameter flip_test, the row lite0_128_flip) adds 0.5 points of test and 1.2 \
+		--limitation "The flip test (node parameter flip_test, the row lite0_128_flip) adds 1.0 point of test and 1.1 \
 of novel Acc@pi/6 for about twice the model time; it stays off by default, and the confidence file was fitted \
 without it." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \

@@ -10,7 +10,8 @@ Figures per sequence and setting, over every (frame, object) with ground truth: 
 without an estimate counts as error pi), Acc@pi/6, and the frame-to-frame jitter: over consecutive frames
 where the object has an output in both, |angle(out_t, out_{t-1}) - angle(true_t, true_{t-1})| (degrees), its
 median (the issue's figure) and mean (``core.metrics.frame_jitter``, the code ``starmap-bag eval`` uses too).
-Written to ``--out``: ``filter.md`` and ``filter.json``.
+Written to ``--out``: ``filter.md`` and ``filter.json`` (which also holds each sequence's errors per (frame,
+object), degrees, in frame order: ``errors_deg``).
 """
 
 from __future__ import annotations
@@ -85,7 +86,9 @@ def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filt
         for setting in SETTINGS:
             refiner = FrameRefiner.for_model(model_path, RefineConfig(setting, min_confidence, filter_config))
             errors, jitter = per_object_values(frames, sequence_outputs(frames, results, refiner))
-            report[name][setting] = figures(errors, jitter)
+            # per (frame, object) in frame order: where a median moved, the trace shows why (filter.json only)
+            report[name][setting] = {**figures(errors, jitter),
+                                     "errors_deg": np.round(np.degrees(errors), 2).tolist()}
             for group in ("all", f"all_{config.kind}"):
                 pooled[group, setting][0].extend(errors)  # pairs never cross a sequence boundary
                 pooled[group, setting][1].extend(jitter)

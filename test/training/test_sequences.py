@@ -78,4 +78,8 @@ def test_filter_eval_writes_both_settings_for_every_sequence(tmp_path):
             figures_of = report[name][setting]
             assert figures_of["n"] > 0 and 0.0 <= figures_of["acc_pi6"] <= 1.0 and figures_of["pairs"] > 0
     assert report["all"]["none"]["n"] == report["all_orbit"]["none"]["n"] + report["all_turn"]["none"]["n"]
+    for name in ("orbit_seed3", "turn_seed3"):  # the per-frame trace behind each median
+        trace = report[name]["so3"]["errors_deg"]
+        assert len(trace) == report[name]["so3"]["n"] and all(0.0 <= e <= 180.0 for e in trace)
+        assert report[name]["so3"]["med_err_deg"] == pytest.approx(float(np.median(trace)), abs=0.01)
     assert "| all | so3 |" in (tmp_path / "filter.md").read_text()
