@@ -199,7 +199,7 @@ in training."
 ## make eval-wide: the shipped model on off-centre wide-angle synthetic scenes vs centred ones (docs/perspective.md).
 ## Three 600-object test sets with one seed: centred (the default generator), wide-angle centred (40-100 deg,
 ## offset 0: the control) and wide-angle off-centre; the wide one is evaluated with the perspective crop (the
-## records' cameras) and with the affine crop. Reports in reports/eval_wide/. About 15 min on 2 cores.
+## records' cameras) and with the affine crop. Reports in reports/eval_wide/. About 2 min on 2 cores.
 WIDE_DATA := data/eval_wide
 WIDE_REPORTS := reports/eval_wide
 WIDE_GEN := $(PY) -m training.synthetic.generate --train 0 --val 0 --test 600 --novel 0 --size 256 --seed 21 \

@@ -150,6 +150,19 @@ def expected_calibration_error(probabilities, labels, bins: int = 10) -> float:
     return float(sum(b["count"] / total * abs(b["accuracy"] - b["mean_confidence"]) for b in table))
 
 
+def ece_noise_floor(probabilities, bins: int = 10, draws: int = 200, seed: int = 0) -> float:
+    """The mean ECE of a perfectly calibrated predictor with these probabilities and this many objects: labels
+    drawn as Bernoulli(p), ``draws`` times (seeded), scored with ``expected_calibration_error``'s equal-count
+    bins. An ECE near this floor is within the sampling noise of a calibrated model on a set this small."""
+    p = np.asarray(probabilities, dtype=np.float64).reshape(-1)
+    if p.size == 0 or not np.all((p >= 0) & (p <= 1)):
+        raise ValueError("ece_noise_floor: need N > 0 probabilities in [0, 1]")
+    parts = np.array_split(np.argsort(p, kind="stable"), min(int(bins), p.size))
+    labels = np.random.default_rng(seed).random((int(draws), p.size)) < p  # (draws, N)
+    gaps = [len(part) / p.size * np.abs(labels[:, part].mean(axis=1) - p[part].mean()) for part in parts]
+    return float(np.mean(np.sum(gaps, axis=0)))
+
+
 def average_ranks(values) -> np.ndarray:
     """1-based ranks of (N,) values, ties sharing their mean rank."""
     v = np.asarray(values, dtype=np.float64).reshape(-1)
@@ -192,13 +205,13 @@ def accuracy_at_coverage(confidence, errors, coverages=COVERAGES, max_error: flo
 
 
 def confidence_metrics(probabilities, errors, max_error: float = DEFAULT_MAX_ERROR, bins: int = 10) -> dict:
-    """n, positive_rate, ece (equal-count bins), auroc, acc_at_coverage {coverage: Acc} and the reliability
-    bins (``reliability_bins``) of one set."""
+    """n, positive_rate, ece (equal-count bins), ece_noise_floor (``ece_noise_floor``), auroc, acc_at_coverage
+    {coverage: Acc} and the reliability bins (``reliability_bins``) of one set."""
     p = np.asarray(probabilities, dtype=np.float64)
     labels = np.asarray(errors) < max_error
     acc = accuracy_at_coverage(p, errors, COVERAGES, max_error)
     return {"n": int(p.size), "positive_rate": float(labels.mean()), "ece": expected_calibration_error(p, labels, bins),
-            "ece_bins": f"{bins} equal-count", "auroc": auroc(p, labels),
+            "ece_bins": f"{bins} equal-count", "ece_noise_floor": ece_noise_floor(p, bins), "auroc": auroc(p, labels),
             "acc_at_coverage": {f"{c:.1f}": float(a) for c, a in zip(COVERAGES, acc)},
             "reliability": reliability_bins(p, labels, bins)}
 
@@ -390,7 +403,8 @@ def loco_metrics(model: ConfidenceModel, held: CalibrationData, offsets: dict[st
     offset = np.array([offsets.get(c, model.unseen_category_offset) for c in held.category])
     p = calibrated_probability(model, base_logits(model, held.features) + offset)
     metrics = confidence_metrics(p, held.errors, model.max_error)
-    return {k: metrics[k] for k in ("n", "positive_rate", "ece", "auroc", "acc_at_coverage")} | {"offsets": offsets}
+    return {k: metrics[k] for k in ("n", "positive_rate", "ece", "ece_noise_floor", "auroc", "acc_at_coverage")} | {
+        "offsets": offsets}
 
 
 def covariance_check(model: ConfidenceModel, probabilities, error_vectors) -> dict:

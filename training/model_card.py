@@ -246,6 +246,13 @@ def confidence_metrics(path: str) -> dict[str, Any]:
     return metrics
 
 
+def _confidence_cells(m: dict[str, Any]) -> list[str]:
+    """n, positive rate, ECE, its noise floor, AUROC, Acc@pi/6 at 50 / 80 / 100 % coverage of one metrics entry."""
+    acc = m.get("acc_at_coverage", {})
+    return [str(m.get("n", "-")), *(_number(m.get(k)) for k in ("positive_rate", "ece", "ece_noise_floor", "auroc")),
+            *(_number(acc.get(c)) for c in ("0.5", "0.8", "1.0"))]
+
+
 def _confidence_aim_met(m: dict[str, Any]) -> str:
     auroc, ece = m.get("auroc"), m.get("ece")
     if auroc is None or ece is None:
@@ -255,8 +262,8 @@ def _confidence_aim_met(m: dict[str, Any]) -> str:
 
 def confidence_card_lines(path: str) -> list[str]:
     """One Markdown table of the confidence figures per split of a calibration report: objects, share with
-    error < 30 deg, ECE (10 equal-count bins), AUROC, Acc@pi/6 keeping the 50 % / 80 % most confident, and
-    whether the split meets CONFIDENCE_AIM."""
+    error < 30 deg, ECE (10 equal-count bins) and its noise floor, AUROC, Acc@pi/6 keeping the 50 % / 80 % most
+    confident, and whether the split meets CONFIDENCE_AIM."""
     from starmap_ros.core.tables import markdown_table
     from training.confidence_report import confidence_error_words
 
@@ -265,24 +272,20 @@ def confidence_card_lines(path: str) -> list[str]:
     for name, m in metrics.items():
         if not isinstance(m, dict):
             continue
-        acc = m.get("acc_at_coverage", {})
         plain = m.get("plain_label", {})
-        rows.append([name.replace("group:", ""), str(m.get("n", "-")), _number(m.get("positive_rate")),
-                     _number(m.get("ece")), _number(m.get("auroc")), _number(acc.get("0.5")),
-                     _number(acc.get("0.8")), _number(acc.get("1.0")), _confidence_aim_met(m),
+        rows.append([name.replace("group:", ""), *_confidence_cells(m), _confidence_aim_met(m),
                      f"{_number(plain.get('positive_rate'))} / {_number(plain.get('auroc'))}"])
         if isinstance(loco := m.get("leave_one_category_out"), dict):  # the honest figure for unseen categories
-            acc = loco.get("acc_at_coverage", {})
             rows.append([f"{name.replace('group:', '')}, each category's offset fitted without it",
-                         str(loco.get("n", "-")), _number(loco.get("positive_rate")), _number(loco.get("ece")),
-                         _number(loco.get("auroc")), _number(acc.get("0.5")), _number(acc.get("0.8")),
-                         _number(acc.get("1.0")), _confidence_aim_met(loco), "-"])
-    header = ["objects", "n", "error < 30 deg", "ECE", "AUROC", "Acc@pi/6 at 50 %", "at 80 %", "at 100 %",
-              f"aim (AUROC >= {CONFIDENCE_AIM['auroc']}, ECE <= {CONFIDENCE_AIM['ece']})",
+                         *_confidence_cells(loco), _confidence_aim_met(loco), "-"])
+    header = ["objects", "n", "error < 30 deg", "ECE", "ECE if calibrated", "AUROC", "Acc@pi/6 at 50 %", "at 80 %",
+              "at 100 %", f"aim (AUROC >= {CONFIDENCE_AIM['auroc']}, ECE <= {CONFIDENCE_AIM['ece']})",
               "plain error < 30 deg / AUROC"]
     return [f"`{path}` (held-out objects, role `{metrics.get('evaluated_on', '?')}`, one row per data split). "
             f"The confidence is P({confidence_error_words(metrics.get('error'))} < 30 deg); ECE over 10 equal-count "
-            "bins; Acc@pi/6 at x % keeps the x % most confident objects; the last column scores the same "
+            "bins; \"ECE if calibrated\": the mean ECE of a perfectly calibrated model with the same confidences on "
+            "as many objects (labels drawn from them, 200 draws), the sampling noise the ECE carries; Acc@pi/6 at "
+            "x % keeps the x % most confident objects; the last column scores the same "
             "confidence against the plain geodesic error. Novel rows: a category the network never trained on gets "
             "the unseen-category logit offset, fitted on other held-out renders of the novel categories "
             "(`make confidence`); the row \"each category's offset fitted without it\" scores each novel category "

@@ -88,6 +88,19 @@ def test_ece_of_calibrated_and_miscalibrated_predictors():
     assert cal.expected_calibration_error(np.full(50000, 0.9), y) == pytest.approx(0.4, abs=0.01)
 
 
+def test_ece_noise_floor_is_the_ece_a_calibrated_predictor_shows_on_few_objects():
+    rng = np.random.default_rng(5)
+    p = rng.uniform(0.1, 0.9, size=400)
+    floor = cal.ece_noise_floor(p, draws=400, seed=1)
+    observed = [cal.expected_calibration_error(p, rng.uniform(size=400) < p) for _ in range(400)]
+    assert floor == pytest.approx(float(np.mean(observed)), rel=0.1)  # the floor is the calibrated ECE's mean
+    assert 0.03 < floor < 0.08  # 400 objects in 10 bins: about sqrt(p (1 - p) / 40) per bin
+    assert cal.ece_noise_floor(np.repeat(p, 100), draws=50) < floor / 5  # shrinks with sqrt(N)
+    assert cal.ece_noise_floor(np.r_[np.zeros(50), np.ones(50)]) == 0.0  # certain labels: no noise
+    with pytest.raises(ValueError, match="in \\[0, 1\\]"):
+        cal.ece_noise_floor([0.5, 1.5])
+
+
 def test_auroc_known_cases():
     assert cal.auroc([0.1, 0.2, 0.8, 0.9], [0, 0, 1, 1]) == 1.0
     assert cal.auroc([0.9, 0.8, 0.2, 0.1], [0, 0, 1, 1]) == 0.0

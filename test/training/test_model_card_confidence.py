@@ -12,7 +12,7 @@ from training.model_card import confidence_card_lines
 
 def _report(tmp_path, wrap: bool = False):
     metrics = {"evaluated_on": "test",
-               "all": {"n": 10, "positive_rate": 0.5, "ece": 0.04, "auroc": 0.9,
+               "all": {"n": 10, "positive_rate": 0.5, "ece": 0.04, "ece_noise_floor": 0.031, "auroc": 0.9,
                        "acc_at_coverage": {"0.5": 0.8, "0.8": 0.625, "1.0": 0.5}},
                "group:novel": {"n": 4, "positive_rate": 0.25, "ece": 0.2, "auroc": 0.6,
                                "acc_at_coverage": {"0.5": 0.5, "0.8": 0.25, "1.0": 0.25}}}
@@ -26,8 +26,8 @@ def test_confidence_table_has_a_row_per_split_with_the_figures(tmp_path, wrap):
     lines = confidence_card_lines(_report(tmp_path, wrap))
     rows = [line for line in lines if line.startswith("| ")][1:]  # after the header
     cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows[1:]]  # after the separator
-    assert cells == [["all", "10", "0.500", "0.040", "0.900", "0.800", "0.625", "0.500", "met", "- / -"],
-                     ["novel", "4", "0.250", "0.200", "0.600", "0.500", "0.250", "0.250", "not met", "- / -"]]
+    assert cells == [["all", "10", "0.500", "0.040", "0.031", "0.900", "0.800", "0.625", "0.500", "met", "- / -"],
+                     ["novel", "4", "0.250", "0.200", "-", "0.600", "0.500", "0.250", "0.250", "not met", "- / -"]]
     assert "role `test`" in lines[0]
 
 
@@ -74,5 +74,5 @@ def test_a_novel_split_scored_leaving_each_category_out_gets_its_own_row(tmp_pat
     open(path, "w").write(json.dumps(metrics))
     rows = [line for line in confidence_card_lines(path) if line.startswith("| novel")]
     cells = [[c.strip() for c in row.strip("|").split("|")] for row in rows]
-    assert cells[1] == ["novel, each category's offset fitted without it", "4", "0.250", "0.045", "0.860", "0.500",
+    assert cells[1] == ["novel, each category's offset fitted without it", "4", "0.250", "0.045", "-", "0.860", "0.500",
                         "-", "-", "met", "-"]
