@@ -116,9 +116,8 @@ classifier-eval: venv
 ## The confidence model is fitted afterwards by make confidence.
 DATA := $(CAMPAIGN_DATA)
 RUN ?= $(CAMPAIGN3_RUN)
-# the runs of the shipped chain for the validation curves, in chain order (the third run's chain holds all three)
-CHAIN_RUNS = $(if $(filter-out $(CAMPAIGN_RUN),$(RUN)),--run $(CAMPAIGN_RUN)) \
-	$(if $(filter $(CAMPAIGN3_RUN),$(RUN)),--run $(CAMPAIGN2_RUN)) --run $(RUN)
+# the runs of the shipped chain for the validation curves: $(RUN) and its --init-from ancestors, first run first
+CHAIN_RUNS = --chain $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
 REF := bench/reference/starmap_cpu_small_v1
 data: campaign-data campaign-data-dense

@@ -137,10 +137,14 @@ def reliability_bins(probabilities, labels, bins: int = 10) -> list[dict]:
     y = np.asarray(labels, dtype=np.float64).reshape(-1)
     if p.shape != y.shape or p.size == 0:
         raise ValueError("reliability_bins: need probabilities and labels of the same length (N > 0)")
-    order = np.argsort(p, kind="stable")
     return [{"mean_confidence": float(p[part].mean()), "accuracy": float(y[part].mean()), "count": int(len(part)),
              "low": float(p[part].min()), "high": float(p[part].max())}
-            for part in np.array_split(order, min(int(bins), p.size))]
+            for part in equal_count_bins(p, bins)]
+
+
+def equal_count_bins(probabilities: np.ndarray, bins: int) -> list[np.ndarray]:
+    """Index arrays of ``bins`` near-equal parts of the (N,) probabilities in sorted order (fewer when N < bins)."""
+    return np.array_split(np.argsort(probabilities, kind="stable"), min(int(bins), probabilities.size))
 
 
 def expected_calibration_error(probabilities, labels, bins: int = 10) -> float:
@@ -157,7 +161,7 @@ def ece_noise_floor(probabilities, bins: int = 10, draws: int = 200, seed: int =
     p = np.asarray(probabilities, dtype=np.float64).reshape(-1)
     if p.size == 0 or not np.all((p >= 0) & (p <= 1)):
         raise ValueError("ece_noise_floor: need N > 0 probabilities in [0, 1]")
-    parts = np.array_split(np.argsort(p, kind="stable"), min(int(bins), p.size))
+    parts = equal_count_bins(p, bins)
     labels = np.random.default_rng(seed).random((int(draws), p.size)) < p  # (draws, N)
     gaps = [len(part) / p.size * np.abs(labels[:, part].mean(axis=1) - p[part].mean()) for part in parts]
     return float(np.mean(np.sum(gaps, axis=0)))

@@ -2,6 +2,7 @@
 against training time for each run").
 
     python -m training.val_curve --run runs/lite0_c1 --run runs/cpu_small_ft --out docs/val_curves.png
+    python -m training.val_curve --chain runs/lite0_d2 --out docs/val_curves.png   # the run and its ancestors
 
 Each run directory's ``val_log.csv`` (written by ``training.engine``: one row per validation, ``elapsed_s`` wall
 seconds since that run started, ``acc_pi6`` the plain Acc@pi/6 and ``med_err_deg`` the plain median rotation
@@ -101,11 +102,19 @@ def write_points(curves: list[Curve], path: str) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m training.val_curve", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--run", action="append", required=True,
+    parser.add_argument("--run", action="append", default=[],
                         help="run directory with val_log.csv (repeatable; --init-from children follow parents)")
+    parser.add_argument("--chain", action="append", default=[],
+                        help="run directory: draws it and every run it descends from through --init-from, first "
+                             "run first (repeatable; drawn before the --run directories)")
     parser.add_argument("--out", required=True, help="PNG to write (a .csv of the points is written beside it)")
     args = parser.parse_args(argv)
-    runs = [os.path.normpath(r) for r in args.run]
+    if not args.run and not args.chain:
+        parser.error("give at least one --run or --chain directory")
+    from training.model_card import run_chain
+
+    listed = [r for c in args.chain for r in run_chain(c)] + [os.path.normpath(r) for r in args.run]
+    runs = list(dict.fromkeys(listed))  # a run named twice is drawn once
     curves = [read_curve(r, chain_offset_s(r, set(runs))) for r in runs]
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     plot_curves(curves, args.out)

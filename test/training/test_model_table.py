@@ -84,6 +84,9 @@ def test_a_chain_reads_as_one_curve(tmp_path):
     assert [(p["run"], float(p["hours"])) for p in points] == [("first", 0.1), ("first", 1.0), ("second", 1.5)]
     alone = val_curve.read_curve(second, val_curve.chain_offset_s(second, {second}))
     assert alone.hours == (0.5,)  # its parent not listed: no offset
+    by_chain = tmp_path / "plots" / "chain.png"
+    val_curve.main(["--chain", second, "--out", str(by_chain)])  # the ancestors found from --init-from
+    assert by_chain.with_suffix(".csv").read_text() == out.with_suffix(".csv").read_text()
 
 
 def test_a_flip_test_row_is_timed_flip_tested_and_never_chosen(tmp_path):
