@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
     play.add_argument("--wait-for", action="append", default=[], metavar="TOPIC",
                       help="wait until this (recorded) topic has a subscriber before playing (repeatable)")
     play.add_argument("--wait-timeout", type=float, default=10.0, help="seconds --wait-for waits at most")
+    play.add_argument("--delay", type=float, default=0.5,
+                      help="seconds to wait after --wait-for, before the first message, so that subscribers "
+                           "finish matching the publishers (0 = none)")
     info = sub.add_parser("info", help="list a bag's files, topics and what the tools would use")
     info.add_argument("bag", type=Path, help="bag to inspect")
     return parser
@@ -160,7 +163,7 @@ def _play(args) -> int:
 
     options = PlayOptions(rate=args.rate, loop=args.loop, topics=tuple(args.topic) if args.topic else None,
                           remap=parse_remap(args.remap), wait_for=tuple(args.wait_for),
-                          wait_timeout_s=args.wait_timeout)
+                          wait_timeout_s=args.wait_timeout, start_delay_s=args.delay)
     counts = play_bag(args.bag, options)
     print(f"published {sum(counts.values())} messages: {counts}")
     return 0

@@ -7,6 +7,10 @@ both reliable and best-effort subscribers (the node's inputs are best effort). A
 is not importable in this rclpy install (vision_msgs is not, here) is skipped with a note. The package's Fast
 DDS profile (config/fastdds_profile.xml: large shared-memory segment, so camera images are not lost) is used
 unless FASTRTPS_DEFAULT_PROFILES_FILE is already set. Ctrl-C stops cleanly; ``--loop`` repeats the bag.
+
+Discovery is not symmetric: the player's publisher can see a subscriber (``--wait-for`` returns) before that
+subscriber has matched the publisher, and a sample sent in between is lost to it. The player therefore spins
+for ``--delay`` seconds (default 0.5) after the wait and before the first message.
 """
 
 from __future__ import annotations
@@ -27,7 +31,8 @@ PUBLISHER_DEPTH = 100
 class PlayOptions:
     """rate: playback speed factor (2 = twice as fast); loop: repeat until stopped; topics: only these
     (None = all); remap: {recorded: published}; wait_for: topics that need a subscriber before playing
-    starts, waiting at most wait_timeout_s; linger_s: time given to reliable delivery after the last
+    starts, waiting at most wait_timeout_s; start_delay_s: seconds spent spinning after that wait, before
+    the first message (see the module docstring); linger_s: time given to reliable delivery after the last
     message; loops: stop after this many passes with ``loop`` (None = until Ctrl-C)."""
 
     rate: float = 1.0
@@ -36,6 +41,7 @@ class PlayOptions:
     remap: dict | None = None
     wait_for: tuple = ()
     wait_timeout_s: float = 10.0
+    start_delay_s: float = 0.5
     linger_s: float = 1.0
     loops: int | None = None
 
@@ -117,6 +123,15 @@ def _wait_for_subscribers(node, publishers: dict, options: PlayOptions, log) -> 
         log(f"no subscriber on {waiting} after {options.wait_timeout_s:g} s: playing anyway")
 
 
+def _settle(node, seconds: float) -> None:
+    """Spin ``node`` for ``seconds`` so that the subscribers finish matching the publishers."""
+    import rclpy
+
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        rclpy.spin_once(node, timeout_sec=min(0.05, max(deadline - time.monotonic(), 0.0)))
+
+
 def _play_once(reader: BagReader, publishers: dict, rate: float, counts: dict) -> None:
     first_ns, wall_start = None, time.monotonic()
     for topic, _, log_ns, raw in reader.raw_messages(list(publishers)):
@@ -136,6 +151,8 @@ def play_bag(bag, options: PlayOptions | None = None, log=print) -> dict[str, in
     options = options or PlayOptions()
     if not (options.rate > 0):
         raise ValueError(f"--rate must be > 0, got {options.rate}")
+    if not (options.start_delay_s >= 0):
+        raise ValueError(f"--delay must be >= 0 seconds, got {options.start_delay_s}")
     profile = use_package_profile()
     counts: dict[str, int] = {}
     with BagReader(bag) as reader:
@@ -154,6 +171,7 @@ def play_bag(bag, options: PlayOptions | None = None, log=print) -> dict[str, in
             log(f"playing {total} messages on {len(publishers)} topics at {options.rate:g}x"
                 + (f" (Fast DDS profile {profile})" if profile else ""))
             _wait_for_subscribers(node, publishers, options, log)
+            _settle(node, options.start_delay_s)
             passes = 0
             while True:
                 _play_once(reader, publishers, options.rate, counts)

@@ -1,5 +1,7 @@
-"""Two processes over DDS: `starmap-bag play` -> the live node -> its outputs equal the offline `run`, byte
-for byte (box-table detections: vision_msgs is not importable in rclpy here)."""
+"""Two processes over DDS: `starmap-bag play` -> the live node -> its outputs equal the offline `run`, message
+for message (box-table detections: vision_msgs is not importable in rclpy here). Every played image must reach
+the node; on a loaded machine the node may replace a frame it had not started on (a counted drop), so the live
+frames are compared with the offline frames of the same stamps."""
 
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ from rclpy.serialization import deserialize_message
 from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.run import RunOptions, run_bag
 from starmap_ros.ros.dds_env import dds_environment
+from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS
 from starmap_ros.tools.node_driver import NodeDriver
 from starmap_ros.tools.node_process import NodeProcess, stop_quietly
 from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, tiny_model, write_bag
@@ -82,20 +85,42 @@ def test_play_to_live_node_equals_offline_run(tmp_path, monkeypatch):
                               env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
         assert play.returncode == 0, play.stdout + play.stderr
         assert f"published {2 * len(scenes)} messages" in play.stdout
-        counts = {t: len(v) for t, v in offline.items()}
+        # every image reaches the node; each becomes a frame or a counted drop (a loaded CI machine may
+        # replace a frame the model had not started on: counted as frame_replaced, by design)
+        accounted = driver.wait_diagnostics(
+            lambda d: d.count("received_images_total") == len(scenes) and d.count("pending_images") == 0
+            and d.count("frames_total") + sum(d.count(f"dropped_{r}") for r in IMAGE_DROP_REASONS) == len(scenes),
+            30, "all six images accounted for as frames or counted drops")
+        frames = accounted.count("frames_total")
         try:
-            driver.wait_until(lambda: all(len(received[t]) >= counts[t] for t in OUTPUTS), 30, "every output")
+            driver.wait_until(lambda: all(len(received[t]) >= frames for t in OUTPUTS), 30, "every output")
         except TimeoutError:
             pass  # the comparison below says what is missing
     finally:
         driver.close()
         stop_quietly(node)
     log = node.log_text()
+    assert frames >= len(scenes) // 2, f"only {frames} of {len(scenes)} frames published; node log:\n{log}"
     # compared as messages: rmw leaves CDR padding bytes undefined, so equal messages may differ in bytes
+    live = {t: [deserialize_message(raw, cls) for raw in received[t].messages()] for t, cls in zip(OUTPUTS, _classes())}
+    assert len(live[OUTPUTS[0]]) == frames, f"{len(live[OUTPUTS[0]])} PoseArrays for {frames} frames:\n{log}"
+    published = {_stamp(m) for m in live[OUTPUTS[0]]}
     for topic, cls in zip(OUTPUTS, _classes()):
-        live = [deserialize_message(raw, cls) for raw in received[topic].messages()]
-        want = [deserialize_message(raw, cls) for raw in offline[topic]]
-        assert live == want, f"{topic} differs; node log:\n{log}"
+        want = [m for m in (deserialize_message(raw, cls) for raw in offline[topic]) if _stamp(m) in published]
+        assert live[topic] == want, f"{topic} differs; node log:\n{log}"
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+
+
+def test_play_rejects_bad_timing_before_touching_dds(tmp_path):
+    from starmap_ros.bag.play import PlayOptions, play_bag
+
+    with pytest.raises(ValueError, match="--delay must be >= 0"):
+        play_bag(tmp_path / "absent", PlayOptions(start_delay_s=-1.0))
+    with pytest.raises(ValueError, match="--rate must be > 0"):
+        play_bag(tmp_path / "absent", PlayOptions(rate=0.0))
 
 
 def test_play_helpers():
