@@ -80,16 +80,26 @@ campaign-finetune: campaign-data-dense
 	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CAMPAIGN2_RUN) $(CAMPAIGN2_FLAGS) \
 		--init-from $(CAMPAIGN_RUN)/last.pt --time-budget-minutes $(CAMPAIGN2_MINUTES) --seed 0
 
-## make campaign-finetune2: the chain's third run, the same recipe and data again from the second run's weights
-## (validation rose until the second run's learning-rate drop: the recipe had not converged in one sitting). It reuses
-## campaign-finetune's data (make train has just made it) instead of generating it again.
+## make campaign-continue: one more link of the chain: campaign-finetune's recipe and data (not generated again;
+## make train has just made them) for CONTINUE_MINUTES from CONTINUE_FROM's weights into CONTINUE_TO.
+## campaign-finetune2 (the third run) and campaign-finetune3 (the fourth) are its two uses in the chain: validation
+## still rose at each run's learning-rate drop, so the recipe had not converged in one sitting.
+CONTINUE_FROM ?= runs/lite0_d2
+CONTINUE_TO ?= runs/lite0_d3
+CONTINUE_MINUTES ?= 90
 CAMPAIGN3_RUN ?= runs/lite0_d2
 CAMPAIGN3_MINUTES ?= 100
-.PHONY: campaign-finetune2
-campaign-finetune2: venv
+CAMPAIGN4_RUN ?= runs/lite0_d3
+CAMPAIGN4_MINUTES ?= 90
+.PHONY: campaign-continue campaign-finetune2 campaign-finetune3
+campaign-continue: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
-	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CAMPAIGN3_RUN) $(CAMPAIGN2_FLAGS) \
-		--init-from $(CAMPAIGN2_RUN)/last.pt --time-budget-minutes $(CAMPAIGN3_MINUTES) --seed 0
+	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CONTINUE_TO) $(CAMPAIGN2_FLAGS) \
+		--init-from $(CONTINUE_FROM)/last.pt --time-budget-minutes $(CONTINUE_MINUTES) --seed 0
+campaign-finetune2:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN2_RUN) CONTINUE_TO=$(CAMPAIGN3_RUN) CONTINUE_MINUTES=$(CAMPAIGN3_MINUTES)
+campaign-finetune3:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN3_RUN) CONTINUE_TO=$(CAMPAIGN4_RUN) CONTINUE_MINUTES=$(CAMPAIGN4_MINUTES)
 
 ## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
 ## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.

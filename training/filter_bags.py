@@ -9,8 +9,8 @@ settings are ``training.filter_eval``'s rendered sequences' (one object in the t
 of the sequence of its seed. Each bag goes through ``starmap-bag run`` twice, with the parameter file --params
 copied with ``temporal_filter`` none, then so3, and ``use_camera_info: true`` (perspective crops from the
 bag's CameraInfo, as filter_eval), and each run through ``starmap-bag eval``: the node's code path, refiner
-and filter included. The runs' overall figures (MedErr and Acc@pi/6 with a missing estimate as error pi, and
-the frame-to-frame jitter of ``core.metrics.frame_jitter``) go to ``filter_bags.md`` and ``filter_bags.json``
+and filter included. The runs' overall figures (MedErr, mean error and Acc@pi/6 with a missing estimate as error
+pi, and the frame-to-frame jitter of ``core.metrics.frame_jitter``) go to ``filter_bags.md`` and ``filter_bags.json``
 in --out; the bags, parameter files and runs stay in --work.
 """
 
@@ -32,6 +32,15 @@ SETTINGS = ("none", "so3")
 # objects per bag: the orbit films three, the turn one (as training.sequences' turn sequence)
 BAGS = {"orbit": 3, "turn": 1}
 FIGURES = ("n", "n_failed", "med_err_deg", "acc_pi6", "jitter_median_deg", "jitter_mean_deg", "jitter_pairs")
+FAILED_ERROR_DEG = 180.0  # a missing estimate, as MedErr counts it
+
+
+def mean_error_deg(errors_deg: dict) -> float | None:
+    """Mean rotation error in degrees over every category's objects of an eval.json ``errors_deg`` block (None:
+    no estimate, counted as 180 deg); None when there are no objects. Beside the median because one object's
+    40 frames give a median that a small smoothing of a varying bias can move either way."""
+    values = [FAILED_ERROR_DEG if e is None else float(e) for errors in errors_deg.values() for e in errors]
+    return sum(values) / len(values) if values else None
 
 
 def bag_config(motion: str, args: argparse.Namespace) -> DemoConfig:
@@ -76,9 +85,10 @@ def run_and_score(bag: Path, work: Path, motion: str, setting: str, params: Path
     ] + (["--model", args.model] if args.model else [])
     _tool(run, commands)
     _tool(["eval", str(out), "--gt", str(bag), "--no-plots"], commands)
-    overall = json.loads((out / "eval" / "eval.json").read_text(encoding="utf-8"))["all"]
+    result = json.loads((out / "eval" / "eval.json").read_text(encoding="utf-8"))
     model = json.loads((out / "summary.json").read_text(encoding="utf-8"))["model"]["path"]
-    return {**{k: overall[k] for k in FIGURES}, "model": model}
+    return {**{k: result["all"][k] for k in FIGURES}, "mean_err_deg": mean_error_deg(result["errors_deg"]),
+            "model": model}
 
 
 def _number(value, digits: int) -> str:
@@ -102,6 +112,7 @@ def markdown(report: dict, header: str) -> str:
                     str(m["n"]),
                     str(m["n_failed"]),
                     _number(m["med_err_deg"], 1),
+                    _number(m.get("mean_err_deg"), 1),
                     _number(acc, 1),
                     _number(m["jitter_median_deg"], 2),
                     _number(m["jitter_mean_deg"], 2),
@@ -110,7 +121,7 @@ def markdown(report: dict, header: str) -> str:
             )
         none, so3 = settings["none"]["jitter_median_deg"], settings["so3"]["jitter_median_deg"]
         cut = f"{none / so3:.2f}x" if none is not None and so3 else "-"
-        rows.append([motion, "cut (none / so3)", "", "", "", "", cut, "", ""])
+        rows.append([motion, "cut (none / so3)", "", "", "", "", "", cut, "", ""])
     table = markdown_table(
         [
             "bag",
@@ -118,6 +129,7 @@ def markdown(report: dict, header: str) -> str:
             "objects",
             "failed",
             "MedErr (deg)",
+            "mean error (deg)",
             "Acc@pi/6 (%)",
             "jitter median (deg)",
             "jitter mean (deg)",
