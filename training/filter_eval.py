@@ -60,12 +60,14 @@ def per_object_values(frames: list[SequenceFrame], outputs: list[dict[int, np.nd
 
 
 def figures(errors, jitter) -> dict:
-    """n, MedErr (deg), Acc@pi/6, jitter median / mean (deg) and the number of pairs, from radians."""
+    """n, MedErr and mean error (deg), Acc@pi/6, jitter median / mean (deg) and the number of pairs, from radians
+    (a missing estimate is an error of pi in both)."""
     err = np.asarray(errors, dtype=np.float64)
     jit = metrics.jitter_summary(jitter)
     return {"n": int(err.size), "med_err_deg": float(np.degrees(np.median(err))),
-            "acc_pi6": float(np.mean(err <= math.pi / 6)), "jitter_median_deg": jit["jitter_median_deg"],
-            "jitter_mean_deg": jit["jitter_mean_deg"], "pairs": jit["jitter_pairs"]}
+            "mean_err_deg": float(np.degrees(np.mean(err))), "acc_pi6": float(np.mean(err <= math.pi / 6)),
+            "jitter_median_deg": jit["jitter_median_deg"], "jitter_mean_deg": jit["jitter_mean_deg"],
+            "pairs": jit["jitter_pairs"]}
 
 
 def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filter_config: FilterConfig,
@@ -105,12 +107,13 @@ def markdown(report: dict, header: str) -> str:
             continue
         for setting in SETTINGS:
             m = settings[setting]
-            rows.append([name, setting, str(m["n"]), f"{m['med_err_deg']:.1f}", f"{m['acc_pi6']:.3f}",
+            rows.append([name, setting, str(m["n"]), f"{m['med_err_deg']:.1f}", f"{m['mean_err_deg']:.1f}",
+                         f"{m['acc_pi6']:.3f}",
                          f"{m['jitter_median_deg']:.2f}", f"{m['jitter_mean_deg']:.2f}", str(m["pairs"])])
         none, so3 = settings["none"]["jitter_median_deg"], settings["so3"]["jitter_median_deg"]
-        rows.append([name, "cut (none / so3)", "", "", "", f"{none / so3:.2f}x" if so3 > 0 else "-", "", ""])
-    table = markdown_table(["sequence", "temporal_filter", "n", "MedErr (deg)", "Acc@pi/6", "jitter median (deg)",
-                            "jitter mean (deg)", "pairs"], rows)
+        rows.append([name, "cut (none / so3)", "", "", "", "", f"{none / so3:.2f}x" if so3 > 0 else "-", "", ""])
+    table = markdown_table(["sequence", "temporal_filter", "n", "MedErr (deg)", "mean error (deg)", "Acc@pi/6",
+                            "jitter median (deg)", "jitter mean (deg)", "pairs"], rows)
     return "\n".join([header, "", *table, ""])
 
 

@@ -82,4 +82,6 @@ def test_filter_eval_writes_both_settings_for_every_sequence(tmp_path):
         trace = report[name]["so3"]["errors_deg"]
         assert len(trace) == report[name]["so3"]["n"] and all(0.0 <= e <= 180.0 for e in trace)
         assert report[name]["so3"]["med_err_deg"] == pytest.approx(float(np.median(trace)), abs=0.01)
+        assert report[name]["so3"]["mean_err_deg"] == pytest.approx(float(np.mean(trace)), abs=0.01)
+    assert "mean error (deg)" in (tmp_path / "filter.md").read_text()
     assert "| all | so3 |" in (tmp_path / "filter.md").read_text()
