@@ -84,13 +84,14 @@ campaign-finetune: campaign-data-dense
 ## make train has just made them) for CONTINUE_MINUTES from CONTINUE_FROM's weights into CONTINUE_TO.
 ## campaign-finetune2 (the third run) and campaign-finetune3 (the fourth) are its two uses in the chain: validation
 ## still rose at each run's learning-rate drop, so the recipe had not converged in one sitting.
-CONTINUE_FROM ?= runs/lite0_d2
-CONTINUE_TO ?= runs/lite0_d3
-CONTINUE_MINUTES ?= 90
 CAMPAIGN3_RUN ?= runs/lite0_d2
 CAMPAIGN3_MINUTES ?= 100
 CAMPAIGN4_RUN ?= runs/lite0_d3
 CAMPAIGN4_MINUTES ?= 90
+# alone, campaign-continue repeats the last link; give all three to add a new one
+CONTINUE_FROM ?= $(CAMPAIGN3_RUN)
+CONTINUE_TO ?= $(CAMPAIGN4_RUN)
+CONTINUE_MINUTES ?= $(CAMPAIGN4_MINUTES)
 .PHONY: campaign-continue campaign-finetune2 campaign-finetune3
 campaign-continue: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }

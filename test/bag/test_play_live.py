@@ -18,7 +18,7 @@ from starmap_ros.bag.reader import BagReader
 from starmap_ros.bag.run import RunOptions, run_bag
 from starmap_ros.ros.dds_env import dds_environment
 from starmap_ros.ros.diagnostics import IMAGE_DROP_REASONS
-from starmap_ros.tools.node_driver import NodeDriver
+from starmap_ros.tools.node_driver import NodeDriver, stamp_of
 from starmap_ros.tools.node_process import NodeProcess, stop_quietly
 from test.bag.bag_factory import DETECTIONS_TOPIC, IMAGE_TOPIC, make_scenes, tiny_model, write_bag
 
@@ -104,14 +104,10 @@ def test_play_to_live_node_equals_offline_run(tmp_path, monkeypatch):
     # compared as messages: rmw leaves CDR padding bytes undefined, so equal messages may differ in bytes
     live = {t: [deserialize_message(raw, cls) for raw in received[t].messages()] for t, cls in zip(OUTPUTS, _classes())}
     assert len(live[OUTPUTS[0]]) == frames, f"{len(live[OUTPUTS[0]])} PoseArrays for {frames} frames:\n{log}"
-    published = {_stamp(m) for m in live[OUTPUTS[0]]}
+    published = {stamp_of(m) for m in live[OUTPUTS[0]]}
     for topic, cls in zip(OUTPUTS, _classes()):
-        want = [m for m in (deserialize_message(raw, cls) for raw in offline[topic]) if _stamp(m) in published]
+        want = [m for m in (deserialize_message(raw, cls) for raw in offline[topic]) if stamp_of(m) in published]
         assert live[topic] == want, f"{topic} differs; node log:\n{log}"
-
-
-def _stamp(msg) -> int:
-    return msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
 
 
 def test_play_rejects_bad_timing_before_touching_dds(tmp_path):
