@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from starmap_ros.core.confidence import DEFAULT_MAX_ERROR, FEATURE_NAMES, ConfidenceModel, sigmoid
+from starmap_ros.core.confidence import DEFAULT_MAX_ERROR, FEATURE_NAMES, IMPUTED_FEATURES, ConfidenceModel, sigmoid
 
 # groups (data splits) whose categories the network never trained on: they fit unseen_category_offset
 UNSEEN_GROUPS = ("novel", "realmesh_novel")
@@ -223,7 +223,8 @@ def confidence_metrics(probabilities, errors, max_error: float = DEFAULT_MAX_ERR
 @dataclass(frozen=True)
 class CalibrationData:
     """Held-out objects: features (N, F), errors (N,) rad, split (N,) str, feature_names (F,), error_vectors
-    (N, 3) rad or None, group (N,) str or None. Rows without an estimate (NaN error or feature) are dropped."""
+    (N, 3) rad or None, group (N,) str or None. Rows without an estimate (NaN error, or a non-finite feature
+    other than a NaN ``IMPUTED_FEATURES`` value) are dropped."""
 
     features: np.ndarray
     errors: np.ndarray
@@ -270,10 +271,28 @@ def load_calibration_data(path) -> CalibrationData:
                            str(arrays.get("error_kind", "plain")),
                            None if "plain_errors" not in arrays else np.asarray(arrays["plain_errors"], np.float64),
                            None if "category" not in arrays else np.asarray(arrays["category"]).astype(str))
-    keep = np.isfinite(data.errors) & np.all(np.isfinite(features), axis=1)
+    keep = np.isfinite(data.errors) & np.all(usable_features(features, names), axis=1)
     if data.error_vectors is not None:
         keep &= np.all(np.isfinite(data.error_vectors), axis=1)
     return CalibrationData(**{**data.subset(keep).__dict__, "dropped": int((~keep).sum())})
+
+
+def usable_features(features, names) -> np.ndarray:
+    """(N, F) bool: finite, or NaN in an ``IMPUTED_FEATURES`` column (no template: the model imputes it)."""
+    x = np.asarray(features, dtype=np.float64)
+    imputed = np.array([name in IMPUTED_FEATURES for name in names])
+    return np.isfinite(x) | (np.isnan(x) & imputed[None, :])
+
+
+def standardisation(features) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and std (F,) of features (N, F) over their non-NaN values (an imputed column may hold NaN); a
+    constant or all-NaN column gets std 1 (and mean 0 when all NaN): its weight stays 0 and harms nothing."""
+    x = np.asarray(features, dtype=np.float64)
+    present = ~np.isnan(x)
+    count = np.maximum(present.sum(axis=0), 1)
+    mean = np.where(present, x, 0.0).sum(axis=0) / count
+    std = np.sqrt(np.where(present, (x - mean) ** 2, 0.0).sum(axis=0) / count)
+    return mean, np.where(std > 1e-12, std, 1.0)
 
 
 def fit_category_offsets(z, labels, categories, l2: float) -> tuple[np.ndarray, float, dict[str, float]]:
@@ -290,7 +309,7 @@ def fit_category_offsets(z, labels, categories, l2: float) -> tuple[np.ndarray, 
 
 def base_logits(model: ConfidenceModel, features) -> np.ndarray:
     """(N,) logistic logits of features (N, F) without any category offset."""
-    return ((np.asarray(features, dtype=np.float64) - model.mean) / model.std) @ model.weights + model.bias
+    return ((model.impute(features) - model.mean) / model.std) @ model.weights + model.bias
 
 
 def fit_unseen_offset(model: ConfidenceModel, features, labels, span: float = 6.0, steps: int = 601) -> float:
@@ -341,10 +360,8 @@ def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool
     if len(train.errors) < 2 or len(np.unique(train.errors < max_error)) < 2:
         raise ValueError("fit_confidence_model: the train split needs objects both below and above max_error")
     calib = data.subset(data.split == "calib") if np.any(data.split == "calib") else train
-    mean = train.features.mean(axis=0)
-    std = train.features.std(axis=0)
-    std = np.where(std > 1e-12, std, 1.0)  # a constant feature keeps weight 0 and harms nothing
-    z, labels = (train.features - mean) / std, train.errors < max_error
+    mean, std = standardisation(train.features)
+    z, labels = np.nan_to_num((train.features - mean) / std, nan=0.0), train.errors < max_error  # NaN: imputed
     offsets: dict[str, float] = {}
     if category_prior and train.category is not None:
         weights, bias, offsets = fit_category_offsets(z, labels, train.category, l2)

@@ -36,7 +36,7 @@ from starmap_ros.core.crop import CropMap, crop_transform_for_box
 from starmap_ros.core.decode import Keypoints, decode_batch
 from starmap_ros.core.geometry import quaternion_from_matrix, view_to_optical
 from starmap_ros.core.intrinsics import PinholeIntrinsics
-from starmap_ros.core.keypoint_ids import Template, assign_keypoint_ids, templates_from_json
+from starmap_ros.core.keypoint_ids import Template, assign_keypoint_ids, nearest_template_points, templates_from_json
 from starmap_ros.core.perspective import perspective_crop_for_box, real_optical_rotation
 from starmap_ros.core.symmetry import NO_SYMMETRY, Symmetry, canonical_representative
 from starmap_ros.core.viewpoint import METHODS, ViewpointSolution, solve_viewpoints
@@ -273,13 +273,14 @@ class StarMapPipeline:
         category = self.category_of(class_id)
         template = self.templates.get(category)
         if template is None:
-            ids = np.full(len(keypoints), -1, dtype=np.int64)
+            ids, nearest = np.full(len(keypoints), -1, dtype=np.int64), None
         else:
             ids, _ = assign_keypoint_ids(keypoints.canview, template, cfg.keypoint_id_max_distance)
+            nearest = nearest_template_points(keypoints.canview, template)
         common = dict(detection_index=detection_index, box=np.array(boxes.xyxy[i]), class_id=class_id,
                       category=category, detection_score=float(boxes.scores[i]), keypoints_xy=xy,
                       keypoint_scores=keypoints.scores, keypoint_ids=ids, canview=keypoints.canview,
-                      depth=keypoints.depth, transform=transform)
+                      depth=keypoints.depth, transform=transform, template_points=nearest)
         if len(keypoints) < cfg.min_keypoints:
             return ObjectResult(status=STATUS_TOO_FEW, **common)
         if solution is None:

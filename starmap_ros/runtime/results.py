@@ -32,7 +32,9 @@ class ObjectResult:
     crop), rotation_optical (3, 3) canonical -> the real camera's optical frame, quaternion (x, y, z, w) of
     rotation_optical, scale (canonical -> crop-side units), all None without an estimate (module docstring).
     transform: the crop (None for a rejected box); virtual_rotation: the R_v (3, 3, real -> virtual optical
-    frame) applied to the orientation, None for an affine crop or without an estimate.
+    frame) applied to the orientation, None for an affine crop or without an estimate; template_points (K, 3)
+    canonical units, each keypoint's nearest point of its category's template (the one its id names, no cut-off;
+    None when the category has no template), for the confidence's template features.
 
     Set by ``runtime.refine.FrameRefiner`` (None before it, or without a confidence model / tracker):
     confidence, the calibrated P(rotation error < 30 deg) of the raw estimate; rotation_covariance (3, 3) rad^2,
@@ -57,6 +59,7 @@ class ObjectResult:
     scale: float | None = None
     residual: float | None = None
     transform: CropMap | None = None
+    template_points: np.ndarray | None = None
     virtual_rotation: np.ndarray | None = None
     confidence: float | None = None
     rotation_covariance: np.ndarray | None = None

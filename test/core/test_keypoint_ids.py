@@ -48,3 +48,14 @@ def test_bad_templates():
         templates_from_json({"categories": {"chair": {"names": ["a", "b"], "points": [[0, 0, 0]]}}})
     with pytest.raises(ValueError, match="does not exist"):
         load_templates("/nonexistent/templates.json")
+
+
+def test_nearest_template_points_ignore_the_cut_off_and_mark_non_finite_points():
+    from starmap_ros.core.keypoint_ids import Template, nearest_template_points
+
+    template = Template("box", ("a", "b"), np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
+    canview = np.array([[0.1, 0.0, 0.0], [0.8, 0.3, 0.0], [np.nan, 0.0, 0.0], [5.0, 5.0, 5.0]])
+    nearest = nearest_template_points(canview, template)
+    np.testing.assert_array_equal(nearest[[0, 1, 3]], template.points[[0, 1, 1]])
+    assert np.all(np.isnan(nearest[2]))
+    assert nearest_template_points(np.zeros((0, 3)), template).shape == (0, 3)

@@ -141,8 +141,13 @@ def test_keypoint_ids_from_model_templates_and_class_names(planar_session):
     np.testing.assert_array_equal(mapped.keypoint_ids, nearest)
     assert mapped.category == "box" and unknown.category == "chair"
     assert (unknown.keypoint_ids == -1).all() and unknown.num_keypoints == len(CELLS)
+    # the confidence's template features read each keypoint's nearest template point; none without a template
+    np.testing.assert_array_equal(known.template_points, template[nearest])
+    assert unknown.template_points is None
     cut = StarMapPipeline(planar_session, EXACT.with_changes(keypoint_id_max_distance=1e-3))
-    assert (cut.process(image, boxes.subset([0])).objects[0].keypoint_ids == -1).all()
+    cut_object = cut.process(image, boxes.subset([0])).objects[0]
+    assert (cut_object.keypoint_ids == -1).all()
+    np.testing.assert_array_equal(cut_object.template_points, template[nearest])  # no cut-off for the features
 
 
 def test_whole_image_mode_and_max_peaks(planar_session):

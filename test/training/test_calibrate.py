@@ -248,3 +248,22 @@ def test_a_model_json_without_the_unseen_offset_reads_as_the_average_prior():
     with pytest.raises(ValueError, match="finite"):
         ConfidenceModel(FEATURE_NAMES, np.zeros(F), np.ones(F), TRUE_W, TRUE_B, [0.5], [np.eye(3)],
                         unseen_category_offset=float("nan"))
+
+
+def test_missing_template_features_are_kept_and_standardised_without_them(tmp_path):
+    z, mu, sigma, good = synthetic_npz(tmp_path / "f.npz", n=4000)
+    with np.load(tmp_path / "f.npz") as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    column = FEATURE_NAMES.index("template_angle")
+    missing = np.arange(len(arrays["errors"])) % 4 == 0  # a quarter of the objects: no template
+    arrays["features"][missing, column] = np.nan
+    arrays["features"][1, FEATURE_NAMES.index("residual")] = np.nan  # not imputable: that row is dropped
+    np.savez(tmp_path / "g.npz", **arrays)
+    data = cal.load_calibration_data(tmp_path / "g.npz")
+    assert data.dropped == 1 and np.isnan(data.features[:, column]).sum() == missing.sum()
+    mean, std = cal.standardisation(data.features)
+    present = data.features[~np.isnan(data.features[:, column]), column]
+    assert mean[column] == pytest.approx(present.mean()) and std[column] == pytest.approx(present.std())
+    model = cal.fit_confidence_model(data)
+    p = model.predict(data.features)
+    assert np.all(np.isfinite(p))  # every kept object gets a confidence, with or without its template
