@@ -82,16 +82,22 @@ def test_features_order_and_flip_ambiguity():
     assert f2["up_flip_gap"] < 0.05 * f["up_flip_gap"]
 
 
+def grid_keypoints(rng, n, box, crop_scale):
+    """A crop of ``box`` and n keypoints on its 16 x 16 output grid: (transform, image xy (n, 2), depth (n,),
+    lifted view points (n, 3), canview (n, 3))."""
+    transform = crop_transform_for_box(box, 64, crop_scale)
+    rows, cols = rng.integers(0, 16, n), rng.integers(0, 16, n)
+    depth = rng.normal(0, 0.1, n)
+    points = lift_to_view(rows, cols, depth, (16, 16))
+    xy = transform.grid_to_image(np.column_stack([cols, rows]).astype(float), 16)
+    return transform, xy, depth, points, rng.uniform(-0.5, 0.5, (n, 3))
+
+
 def test_object_features_from_image_keypoints_match_decoder_lift():
     rng = np.random.default_rng(4)
-    transform = crop_transform_for_box([40.0, 30.0, 140.0, 90.0], 64, 1.5)
-    rows, cols = rng.integers(0, 16, 7), rng.integers(0, 16, 7)
-    depth = rng.normal(0, 0.1, 7)
-    points = lift_to_view(rows, cols, depth, (16, 16))
-    q = rng.uniform(-0.5, 0.5, (7, 3))
+    transform, xy, depth, points, q = grid_keypoints(rng, 7, [40.0, 30.0, 140.0, 90.0], 1.5)
     scores = rng.uniform(0.1, 1.0, 7)
     scale, rotation, _ = g.similarity_transform(q, points, scores)
-    xy = transform.grid_to_image(np.column_stack([cols, rows]).astype(float), 16)
     obj = SimpleNamespace(keypoints_xy=xy, keypoint_scores=scores, canview=q, depth=depth, transform=transform,
                           box=np.array([40.0, 30.0, 140.0, 90.0]), rotation_view=rotation, residual=0.02, scale=scale)
     expected = c.confidence_features(q, points, scores, obj.box, rotation, 0.02, scale)
@@ -158,15 +164,10 @@ def test_spread_and_depth_range_features():
 
 def test_object_features_read_the_template_points_of_the_usable_keypoints():
     rng = np.random.default_rng(8)
-    transform = crop_transform_for_box([0.0, 0.0, 64.0, 64.0], 64, 1.0)
-    rows, cols = rng.integers(0, 16, 6), rng.integers(0, 16, 6)
-    depth = rng.normal(0, 0.1, 6)
-    points = lift_to_view(rows, cols, depth, (16, 16))
-    q = rng.uniform(-0.5, 0.5, (6, 3))
+    transform, xy, depth, points, q = grid_keypoints(rng, 6, [0.0, 0.0, 64.0, 64.0], 1.0)
     scores = np.array([0.9, 0.8, 0.0, 0.7, 0.6, 0.5])  # the third keypoint is not used
     template = q + rng.normal(0, 0.05, q.shape)
     scale, rotation, _ = g.similarity_transform(q[scores > 0], points[scores > 0], scores[scores > 0])
-    xy = transform.grid_to_image(np.column_stack([cols, rows]).astype(float), 16)
     obj = SimpleNamespace(keypoints_xy=xy, keypoint_scores=scores, canview=q, depth=depth, transform=transform,
                           box=np.array([0.0, 0.0, 64.0, 64.0]), rotation_view=rotation, residual=0.01, scale=scale,
                           template_points=template)
