@@ -82,17 +82,19 @@ campaign-finetune: campaign-data-dense
 
 ## make campaign-continue: one more link of the chain: campaign-finetune's recipe and data (not generated again;
 ## make train has just made them) for CONTINUE_MINUTES from CONTINUE_FROM's weights into CONTINUE_TO.
-## campaign-finetune2 (the third run) and campaign-finetune3 (the fourth) are its two uses in the chain: validation
-## still rose at each run's learning-rate drop, so the recipe had not converged in one sitting.
+## campaign-finetune2 (the third run), campaign-finetune3 (the fourth) and campaign-finetune4 (the fifth) are its uses
+## in the chain: validation still rose at each run's learning-rate drop, so the recipe had not converged in one sitting.
 CAMPAIGN3_RUN ?= runs/lite0_d2
 CAMPAIGN3_MINUTES ?= 100
 CAMPAIGN4_RUN ?= runs/lite0_d3
 CAMPAIGN4_MINUTES ?= 90
+CAMPAIGN5_RUN ?= runs/lite0_d4
+CAMPAIGN5_MINUTES ?= 80
 # alone, campaign-continue repeats the last link; give all three to add a new one
-CONTINUE_FROM ?= $(CAMPAIGN3_RUN)
-CONTINUE_TO ?= $(CAMPAIGN4_RUN)
-CONTINUE_MINUTES ?= $(CAMPAIGN4_MINUTES)
-.PHONY: campaign-continue campaign-finetune2 campaign-finetune3
+CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
+CONTINUE_TO ?= $(CAMPAIGN5_RUN)
+CONTINUE_MINUTES ?= $(CAMPAIGN5_MINUTES)
+.PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4
 campaign-continue: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
 	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CONTINUE_TO) $(CAMPAIGN2_FLAGS) \
@@ -101,6 +103,8 @@ campaign-finetune2:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN2_RUN) CONTINUE_TO=$(CAMPAIGN3_RUN) CONTINUE_MINUTES=$(CAMPAIGN3_MINUTES)
 campaign-finetune3:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN3_RUN) CONTINUE_TO=$(CAMPAIGN4_RUN) CONTINUE_MINUTES=$(CAMPAIGN4_MINUTES)
+campaign-finetune4:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN4_RUN) CONTINUE_TO=$(CAMPAIGN5_RUN) CONTINUE_MINUTES=$(CAMPAIGN5_MINUTES)
 
 ## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
 ## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.
@@ -119,15 +123,15 @@ classifier-eval: venv
 		--split realmesh realmesh_novel --out reports/classifier_realmesh --latency-runs 0 --no-progress
 
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above,
-## a chain of four runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
-## then campaign-finetune3 from the third's.
+## a chain of five runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
+## then campaign-finetune3 from the third's and campaign-finetune4 from the fourth's.
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
 ## real-mesh splits (make eval-realmesh's data) and FP32 with the flip test (node parameter flip_test) on test / novel,
 ## times them side by side with the previous shipped model
 ## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
 ## The confidence model is fitted afterwards by make confidence.
 DATA := $(CAMPAIGN_DATA)
-RUN ?= $(CAMPAIGN4_RUN)
+RUN ?= $(CAMPAIGN5_RUN)
 # the runs of the shipped chain for the validation curves: $(RUN) and its --init-from ancestors, first run first
 CHAIN_RUNS = --chain $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
@@ -137,6 +141,7 @@ train: campaign-train
 	$(MAKE) campaign-finetune
 	$(MAKE) campaign-finetune2
 	$(MAKE) campaign-finetune3
+	$(MAKE) campaign-finetune4
 .PHONY: model-reference
 model-reference: venv
 	$(PY) -m training.evaluate --model $(REF).onnx --data $(DATA) --split test novel --out reports/ref_v1_fp32 \
@@ -174,26 +179,28 @@ model-card: venv
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
-		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of four runs \
-on 2 CPU cores (125 + 100 + 100 + 90 min). The second (dense targets, all heads from step 0, RMSprop, CanView weight \
-10, the FlightGear meshes added) raised symmetry-aware test Acc@pi/6 from 0.594 to 0.658 and held-out real meshes \
-from 0.426 to 0.551; the third and fourth, the same recipe again from the previous run's weights, to 0.701 then 0.732 \
-(Acc@pi/18 0.156 -> 0.189 -> 0.217, MedErr 21.8 -> 19.3 -> 17.4 deg) and 0.562 then 0.579, while novel categories \
-stayed level or fell (0.281 -> 0.280 -> 0.267): more of the same data fits the seen categories better and does not \
-transfer. Validation (docs/val_curves.png; the later runs' validation set adds FlightGear views, so the first run's \
-curve is not on their scale) ended each fine-tuning run higher than the last (0.553, 0.570, 0.597). More varied \
-training categories, or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of five runs \
+on 2 CPU cores (125 + 100 + 100 + 90 + 80 min). The second (dense targets, all heads from step 0, RMSprop, CanView \
+weight 10, the FlightGear meshes added) raised symmetry-aware test Acc@pi/6 from 0.594 to 0.658 and held-out real \
+meshes from 0.426 to 0.551; the third, fourth and fifth, the same recipe again from the previous run's weights, to \
+0.701, 0.732 then 0.738 (Acc@pi/18 0.156 -> 0.189 -> 0.217 -> 0.240, MedErr 21.8 -> 19.3 -> 17.4 -> 17.0 deg) and \
+0.562, 0.579 then 0.600, while novel categories stayed near 0.28 (0.281 -> 0.280 -> 0.267 -> 0.285): more of the \
+same data fits the seen categories better, by less each time, and does not transfer. Validation \
+(docs/val_curves.png; the later runs' validation set adds FlightGear views, so the first run's curve is not on their \
+scale) ended each fine-tuning run higher than the last (0.553, 0.570, 0.597, 0.643). More varied training \
+categories, or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
 		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
 data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), still beats \
-this model on the procedural splits with less training (test symmetry-aware Acc@pi/6 0.745 against 0.732, \
-Acc@pi/18 0.526 against 0.217, novel 0.459 against 0.267) and is 3.3 points behind it on held-out real meshes \
-(0.546 against 0.579; the classifier's data had no FlightGear meshes, this model's later runs had). StarMap's orientation comes \
-from peaks on a 32 x 32 grid with canview and depth read at them and a similarity fit, each a source of error at \
-this budget, while the classifier regresses the angles from the pretrained global features. The synthetic \
-categories share one canonical frame (front -y, up z), which also lets it transfer to novel categories here. The \
-node keeps StarMap (keypoints, a category-agnostic 3D interface); the classifier is training-only." \
-		--limitation "The flip test (node parameter flip_test, the row lite0_128_flip) adds 1.1 points of test and 2.3 \
-of novel Acc@pi/6 for about twice the model time; it stays off by default, and the confidence file was fitted \
+this model on the procedural splits with less training (test symmetry-aware Acc@pi/6 0.745 against 0.738, \
+Acc@pi/18 0.526 against 0.240, novel 0.459 against 0.285) and is 5.4 points behind it on held-out real meshes \
+(0.546 against 0.600; the classifier's data had no FlightGear meshes, this model's later runs had). StarMap's \
+orientation comes from peaks on a 32 x 32 grid with canview and depth read at them and a similarity fit, each a \
+source of error at this budget, while the classifier regresses the angles from the pretrained global features. The \
+synthetic categories share one canonical frame (front -y, up z), which also lets it transfer to novel categories \
+here. The node keeps StarMap (keypoints, a category-agnostic 3D interface); the classifier is training-only." \
+		--limitation "The flip test (node parameter flip_test, the row lite0_128_flip) leaves test Acc@pi/6 where it \
+is (0.736 against 0.738) while it lowers MedErr (17.0 -> 16.2 deg) and adds 2.4 points of test Acc@pi/18 and 2.6 of \
+novel Acc@pi/6, for about twice the model time; it stays off by default, and the confidence file was fitted \
 without it." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \

@@ -22,7 +22,9 @@ single rotation key is read in place of "predicted/depth", it gets no ONNX laten
 ``--flip-model NAME=ONNX:REPORT[,REPORT...]`` adds a row for an ONNX model run with the flip test (node parameter
 ``flip_test: true``; reports of ``training.evaluate --flip-test``): it is timed as the node runs it (the crop and
 the mirrored crop, ``runtime.flip_test``) and shown beside the others, but not chosen: the choice is the node's
-default configuration.
+default configuration. Likewise a quantized model (its graph holds QuantizeLinear / QLinear / integer ops, as
+``training.quantize`` writes) is timed and shown but not chosen: the choice is among FP32 models, batch 1, and the
+chosen one ships with its INT8 sibling.
 """
 
 from __future__ import annotations
@@ -50,6 +52,17 @@ class Candidate:
     model: str
     reports: tuple[str, ...]
     flip: bool = False  # timed and evaluated with the flip test (runtime.flip_test)
+
+
+QUANTIZED_OPS = frozenset({"QuantizeLinear", "DynamicQuantizeLinear", "QLinearConv", "QLinearMatMul", "ConvInteger",
+                           "MatMulInteger"})
+
+
+def is_quantized(path: str) -> bool:
+    """True when the ONNX model at ``path`` holds quantized (INT8) operators."""
+    import onnx
+
+    return any(node.op_type in QUANTIZED_OPS for node in onnx.load(path, load_external_data=False).graph.node)
 
 
 def parse_candidate(text: str, flip: bool = False) -> Candidate:
@@ -119,10 +132,11 @@ def interleaved_latency_ms(models: dict[str, str], runs: int, threads: int,
 
 
 def choose(rows: list[dict], reference: str, max_cost: float) -> str | None:
-    """The most accurate row (symmetry-aware test Acc@pi/6) costing at most ``max_cost`` x the reference."""
+    """The most accurate FP32 row (symmetry-aware test Acc@pi/6) costing at most ``max_cost`` x the reference
+    (flip-test and INT8 rows are never chosen)."""
     ref_ms = next(r["ms_per_crop"] for r in rows if r["name"] == reference)
     eligible = [r for r in rows if r["ms_per_crop"] is not None and r["ms_per_crop"] <= max_cost * ref_ms
-                and "test" in r["splits"] and not r.get("flip")]
+                and "test" in r["splits"] and not r.get("flip") and not r.get("int8")]
     if not eligible:
         return None
     return max(eligible, key=lambda r: r["splits"]["test"]["sym_acc_pi6"])["name"]
@@ -136,7 +150,8 @@ def render(rows: list[dict], reference: str, max_cost: float, chosen: str | None
     body = []
     for r in rows:
         timed = r["ms_per_crop"] is not None
-        label = " (node flip_test: true)" if r.get("flip") else "" if timed else " (baseline, not for the node)"
+        label = (" (node flip_test: true)" if r.get("flip") else " (INT8 sibling, not chosen)" if r.get("int8")
+                 else "" if timed else " (baseline, not for the node)")
         line = [r["name"] + label,
                 f"{r['ms_per_crop']:.2f}" if timed else "-", f"{r['cost']:.2f}" if timed else "-"]
         for split in SPLITS:
@@ -150,7 +165,8 @@ def render(rows: list[dict], reference: str, max_cost: float, chosen: str | None
         "# Accuracy and latency of the candidate models", "",
         f"Latency: median of {runs} interleaved batch-1 runs per model, {threads} ONNX Runtime threads, this "
         f"machine; x ref = cost over `{reference}`. Accuracy: depth solver, overall; sym = symmetry-aware. "
-        f"Chosen: best symmetry-aware test Acc@pi/6 at most {max_cost:g}x the reference per crop.", "",
+        f"Chosen: best symmetry-aware test Acc@pi/6 among the FP32 models at most {max_cost:g}x the reference per "
+        "crop.", "",
         *markdown_table(header, body), ""])
 
 
@@ -180,7 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     latency = interleaved_latency_ms({c.name: c.model for c in candidates}, args.runs, args.threads,
                                      frozenset(c.name for c in candidates if c.flip))
-    rows = [{"name": c.name, "model": c.model, "flip": c.flip, "ms_per_crop": latency[c.name],
+    rows = [{"name": c.name, "model": c.model, "flip": c.flip, "int8": is_quantized(c.model),
+             "ms_per_crop": latency[c.name],
              "cost": latency[c.name] / latency[args.reference],
              "splits": {s: split_figures(e) for s, e in merged_splits(c.reports).items() if s in SPLITS}}
             for c in candidates]

@@ -101,3 +101,34 @@ def test_a_flip_test_row_is_timed_flip_tested_and_never_chosen(tmp_path):
     assert result["chosen"] == "m" and rows["m_flip"]["flip"] and not rows["m"]["flip"]
     assert rows["m_flip"]["cost"] > 1.2  # two model calls per crop (interleaved medians of the same model)
     assert "m_flip (node flip_test: true)" in (tmp_path / "out" / "model_table.md").read_text()
+
+
+def test_a_quantized_row_is_timed_and_shown_but_never_chosen(tmp_path):
+    import onnx
+    from onnx import TensorProto, helper
+
+    model = build_tiny_model(tmp_path / "m.onnx", input_size=32, output_size=8)
+    graph = onnx.load(model)
+    # a QuantizeLinear / DequantizeLinear pair on the input, as a QDQ model has: still the same contract
+    first = graph.graph.node[0]
+    source = first.input[0]
+    graph.graph.initializer.extend([helper.make_tensor("q_scale", TensorProto.FLOAT, [], [0.05]),
+                                    helper.make_tensor("q_zero", TensorProto.INT8, [], [0])])
+    quantize = helper.make_node("QuantizeLinear", [source, "q_scale", "q_zero"], ["q_int8"])
+    dequantize = helper.make_node("DequantizeLinear", ["q_int8", "q_scale", "q_zero"], ["q_float"])
+    for node in graph.graph.node:
+        node.input[:] = ["q_float" if name == source else name for name in node.input]
+    graph.graph.node.insert(0, dequantize)
+    graph.graph.node.insert(0, quantize)
+    int8 = str(tmp_path / "m_int8.onnx")
+    onnx.save(graph, int8)
+    assert model_table.is_quantized(int8) and not model_table.is_quantized(model)
+    plain = write_report(tmp_path / "plain", {"test": (0.4, 0.5)})
+    better = write_report(tmp_path / "int8", {"test": (0.6, 0.7)})
+    args = ["--out", str(tmp_path / "out"), "--runs", "5", "--threads", "1", "--reference", "m",
+            "--model", f"m={model}:{plain}", "--model", f"m_int8={int8}:{better}"]
+    assert model_table.main(args) == 0
+    result = json.loads((tmp_path / "out" / "model_table.json").read_text())
+    rows = {r["name"]: r for r in result["rows"]}
+    assert result["chosen"] == "m" and rows["m_int8"]["int8"] and rows["m_int8"]["ms_per_crop"] > 0
+    assert "m_int8 (INT8 sibling, not chosen)" in (tmp_path / "out" / "model_table.md").read_text()
