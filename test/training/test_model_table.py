@@ -89,15 +89,22 @@ def test_a_chain_reads_as_one_curve(tmp_path):
     assert by_chain.with_suffix(".csv").read_text() == out.with_suffix(".csv").read_text()
 
 
-def test_a_flip_test_row_is_timed_flip_tested_and_never_chosen(tmp_path):
-    model = build_tiny_model(tmp_path / "m.onnx", input_size=128, output_size=32)
+def better_row_table(tmp_path, runs: int, reference: str, better: list[str]) -> tuple[dict, dict]:
+    """model_table over the reference row ``NAME=MODEL`` (test 0.5 symmetry-aware) and one more row given as
+    [option, NAME=MODEL] with a better report (0.7); (the JSON result, rows by name)."""
     plain = write_report(tmp_path / "plain", {"test": (0.4, 0.5)})
-    flipped = write_report(tmp_path / "flip", {"test": (0.6, 0.7)})
-    args = ["--out", str(tmp_path / "out"), "--runs", "21", "--threads", "1", "--reference", "m",
-            "--model", f"m={model}:{plain}", "--flip-model", f"m_flip={model}:{flipped}"]
+    higher = write_report(tmp_path / "better", {"test": (0.6, 0.7)})
+    args = ["--out", str(tmp_path / "out"), "--runs", str(runs), "--threads", "1",
+            "--reference", reference.partition("=")[0], "--model", f"{reference}:{plain}", better[0],
+            f"{better[1]}:{higher}"]
     assert model_table.main(args) == 0
     result = json.loads((tmp_path / "out" / "model_table.json").read_text())
-    rows = {r["name"]: r for r in result["rows"]}
+    return result, {r["name"]: r for r in result["rows"]}
+
+
+def test_a_flip_test_row_is_timed_flip_tested_and_never_chosen(tmp_path):
+    model = build_tiny_model(tmp_path / "m.onnx", input_size=128, output_size=32)
+    result, rows = better_row_table(tmp_path, 21, f"m={model}", ["--flip-model", f"m_flip={model}"])
     assert result["chosen"] == "m" and rows["m_flip"]["flip"] and not rows["m"]["flip"]
     assert rows["m_flip"]["cost"] > 1.2  # two model calls per crop (interleaved medians of the same model)
     assert "m_flip (node flip_test: true)" in (tmp_path / "out" / "model_table.md").read_text()
@@ -123,12 +130,6 @@ def test_a_quantized_row_is_timed_and_shown_but_never_chosen(tmp_path):
     int8 = str(tmp_path / "m_int8.onnx")
     onnx.save(graph, int8)
     assert model_table.is_quantized(int8) and not model_table.is_quantized(model)
-    plain = write_report(tmp_path / "plain", {"test": (0.4, 0.5)})
-    better = write_report(tmp_path / "int8", {"test": (0.6, 0.7)})
-    args = ["--out", str(tmp_path / "out"), "--runs", "5", "--threads", "1", "--reference", "m",
-            "--model", f"m={model}:{plain}", "--model", f"m_int8={int8}:{better}"]
-    assert model_table.main(args) == 0
-    result = json.loads((tmp_path / "out" / "model_table.json").read_text())
-    rows = {r["name"]: r for r in result["rows"]}
+    result, rows = better_row_table(tmp_path, 5, f"m={model}", ["--model", f"m_int8={int8}"])
     assert result["chosen"] == "m" and rows["m_int8"]["int8"] and rows["m_int8"]["ms_per_crop"] > 0
     assert "m_int8 (INT8 sibling, not chosen)" in (tmp_path / "out" / "model_table.md").read_text()
