@@ -128,6 +128,7 @@ def confidence_features(canview, points_view, scores, box_xyxy, rotation, residu
     flip = terms.residual_at_rotation(np.asarray(rotation, dtype=np.float64) @ rot_z(math.pi))
     box = np.asarray(box_xyxy, dtype=np.float64).reshape(4)
     box_size = max(float(box[2] - box[0]), float(box[3] - box[1]), 1e-6)
+    _, fitted, _ = similarity_transform(canview, points_view, scores)  # the 3D fit both agreement features compare
     named = {
         "residual": float(residual), "log_residual": math.log(max(float(residual), 0.0) + 1e-3),
         "residual_over_spread": float(residual) / max(math.sqrt(terms.var_p), 1e-9),
@@ -135,17 +136,18 @@ def confidence_features(canview, points_view, scores, box_xyxy, rotation, residu
         "num_keypoints": float(len(w)), "keypoint_spread": spread, "scale": float(scale),
         "half_turn_gap": half_turn - best, "half_turn_ratio": best / half_turn if half_turn > 1e-12 else 1.0,
         "up_flip_gap": flip - best, "box_size_px": box_size, "log_box_size_px": math.log(box_size),
-        "depth_pnp_angle": depth_pnp_angle(canview, points_view, scores),
+        "depth_pnp_angle": depth_pnp_angle(canview, points_view, scores, fitted),
         "canview_spread": math.sqrt(max(terms.var_q, 0.0)),
         "depth_range": float(np.max(points[:, 2]) - np.min(points[:, 2])),
-        **template_agreement(canview, points_view, scores, template_points),
+        **template_agreement(canview, points_view, scores, template_points, fitted),
     }
     return np.array([named[name] for name in FEATURE_NAMES])
 
 
-def template_agreement(canview, points_view, scores, template_points) -> dict[str, float]:
+def template_agreement(canview, points_view, scores, template_points, rotation_3d=None) -> dict[str, float]:
     """``template_distance`` (canonical units) and ``template_angle`` (radians, pi when the template points are
-    degenerate, e.g. all one point) of one object; both NaN without template points (module docstring)."""
+    degenerate, e.g. all one point) of one object; both NaN without template points (module docstring).
+    rotation_3d: the similarity fit of canview to points_view if the caller has it (else fitted here)."""
     if template_points is None:
         return {"template_distance": math.nan, "template_angle": math.nan}
     q = np.asarray(canview, dtype=np.float64)
@@ -154,7 +156,7 @@ def template_agreement(canview, points_view, scores, template_points) -> dict[st
     if not np.all(np.isfinite(t)):
         raise ValueError("confidence_features: template points must be finite")
     distance = float(np.sum(w * np.linalg.norm(q - t, axis=1)) / np.sum(w))
-    _, rotation_canview, _ = similarity_transform(q, points_view, w)
+    rotation_canview = similarity_transform(q, points_view, w)[1] if rotation_3d is None else rotation_3d
     try:
         _, rotation_template, _ = similarity_transform(t, points_view, w)
     except ValueError:
@@ -162,14 +164,16 @@ def template_agreement(canview, points_view, scores, template_points) -> dict[st
     return {"template_distance": distance, "template_angle": float(rotation_error(rotation_canview, rotation_template))}
 
 
-def depth_pnp_angle(canview, points_view, scores) -> float:
+def depth_pnp_angle(canview, points_view, scores, rotation_3d=None) -> float:
     """Angle (radians) between the rotation fitted to the 3D view points (the depth solver's) and the one fitted
     to their image-plane part alone (the pnp solver's): where the regressed depth disagrees with what the 2D
-    layout of the keypoints implies, one of them is wrong. pi when the 2D fit is degenerate."""
+    layout of the keypoints implies, one of them is wrong. pi when the 2D fit is degenerate. rotation_3d: that
+    3D fit if the caller has it (else fitted here)."""
     q = np.asarray(canview, dtype=np.float64)
     p = np.asarray(points_view, dtype=np.float64)
     w = np.asarray(scores, dtype=np.float64)
-    _, rotation_3d, _ = similarity_transform(q, p, w)
+    if rotation_3d is None:
+        _, rotation_3d, _ = similarity_transform(q, p, w)
     try:
         rotation_2d = solve_pnp_points(q, p[:, :2], w).rotation
     except ValueError:

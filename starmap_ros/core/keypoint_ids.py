@@ -59,13 +59,9 @@ def assign_keypoint_ids(canview, template: Template, max_distance: float | None 
 def nearest_template_points(canview, template: Template) -> np.ndarray:
     """(N, 3) canonical units: for each of the (N, 3) canview points the nearest point of ``template`` (the
     point its id names, with no distance cut-off); NaN rows for non-finite points or an empty template."""
-    q = np.asarray(canview, dtype=np.float64).reshape(-1, 3)
-    out = np.full(q.shape, np.nan)
-    if q.shape[0] == 0 or len(template.names) == 0:
-        return out
-    dist = np.sqrt(np.sum((q[:, None, :] - template.points[None, :, :]) ** 2, axis=2))
-    finite = np.all(np.isfinite(q), axis=1)
-    out[finite] = template.points[np.argmin(dist[finite], axis=1)]
+    ids, _ = assign_keypoint_ids(canview, template)
+    out = np.full((len(ids), 3), np.nan)
+    out[ids >= 0] = template.points[ids[ids >= 0]]
     return out
 
 
