@@ -144,10 +144,10 @@ def confidence_features(canview, points_view, scores, box_xyxy, rotation, residu
     return np.array([named[name] for name in FEATURE_NAMES])
 
 
-def template_agreement(canview, points_view, scores, template_points, rotation_3d=None) -> dict[str, float]:
+def template_agreement(canview, points_view, scores, template_points, rotation_3d) -> dict[str, float]:
     """``template_distance`` (canonical units) and ``template_angle`` (radians, pi when the template points are
     degenerate, e.g. all one point) of one object; both NaN without template points (module docstring).
-    rotation_3d: the similarity fit of canview to points_view if the caller has it (else fitted here)."""
+    rotation_3d: the similarity fit of canview to points_view (3, 3)."""
     if template_points is None:
         return {"template_distance": math.nan, "template_angle": math.nan}
     q = np.asarray(canview, dtype=np.float64)
@@ -156,12 +156,11 @@ def template_agreement(canview, points_view, scores, template_points, rotation_3
     if not np.all(np.isfinite(t)):
         raise ValueError("confidence_features: template points must be finite")
     distance = float(np.sum(w * np.linalg.norm(q - t, axis=1)) / np.sum(w))
-    rotation_canview = similarity_transform(q, points_view, w)[1] if rotation_3d is None else rotation_3d
     try:
         _, rotation_template, _ = similarity_transform(t, points_view, w)
     except ValueError:
         return {"template_distance": distance, "template_angle": math.pi}
-    return {"template_distance": distance, "template_angle": float(rotation_error(rotation_canview, rotation_template))}
+    return {"template_distance": distance, "template_angle": float(rotation_error(rotation_3d, rotation_template))}
 
 
 def depth_pnp_angle(canview, points_view, scores, rotation_3d=None) -> float:
