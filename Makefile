@@ -82,19 +82,21 @@ campaign-finetune: campaign-data-dense
 
 ## make campaign-continue: one more link of the chain: campaign-finetune's recipe and data (not generated again;
 ## make train has just made them) for CONTINUE_MINUTES from CONTINUE_FROM's weights into CONTINUE_TO.
-## campaign-finetune2 (the third run), campaign-finetune3 (the fourth) and campaign-finetune4 (the fifth) are its uses
-## in the chain: validation still rose at each run's learning-rate drop, so the recipe had not converged in one sitting.
+## campaign-finetune2 (the third run), campaign-finetune3 (the fourth), campaign-finetune4 (the fifth) and
+## campaign-finetune5 (the sixth) are its uses in the chain: validation still rose at each run's learning-rate drop, so the recipe had not converged in one sitting.
 CAMPAIGN3_RUN ?= runs/lite0_d2
 CAMPAIGN3_MINUTES ?= 100
 CAMPAIGN4_RUN ?= runs/lite0_d3
 CAMPAIGN4_MINUTES ?= 90
 CAMPAIGN5_RUN ?= runs/lite0_d4
 CAMPAIGN5_MINUTES ?= 80
+CAMPAIGN6_RUN ?= runs/lite0_d5
+CAMPAIGN6_MINUTES ?= 85
 # alone, campaign-continue repeats the last link; give all three to add a new one
-CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
-CONTINUE_TO ?= $(CAMPAIGN5_RUN)
-CONTINUE_MINUTES ?= $(CAMPAIGN5_MINUTES)
-.PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4
+CONTINUE_FROM ?= $(CAMPAIGN5_RUN)
+CONTINUE_TO ?= $(CAMPAIGN6_RUN)
+CONTINUE_MINUTES ?= $(CAMPAIGN6_MINUTES)
+.PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4 campaign-finetune5
 campaign-continue: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
 	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CONTINUE_TO) $(CAMPAIGN2_FLAGS) \
@@ -105,6 +107,8 @@ campaign-finetune3:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN3_RUN) CONTINUE_TO=$(CAMPAIGN4_RUN) CONTINUE_MINUTES=$(CAMPAIGN4_MINUTES)
 campaign-finetune4:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN4_RUN) CONTINUE_TO=$(CAMPAIGN5_RUN) CONTINUE_MINUTES=$(CAMPAIGN5_MINUTES)
+campaign-finetune5:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN5_RUN) CONTINUE_TO=$(CAMPAIGN6_RUN) CONTINUE_MINUTES=$(CAMPAIGN6_MINUTES)
 
 ## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
 ## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.
@@ -131,7 +135,7 @@ classifier-eval: venv
 ## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
 ## The confidence model is fitted afterwards by make confidence.
 DATA := $(CAMPAIGN_DATA)
-RUN ?= $(CAMPAIGN5_RUN)
+RUN ?= $(CAMPAIGN6_RUN)
 # the runs of the shipped chain for the validation curves: $(RUN) and its --init-from ancestors, first run first
 CHAIN_RUNS = --chain $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
@@ -142,6 +146,7 @@ train: campaign-train
 	$(MAKE) campaign-finetune2
 	$(MAKE) campaign-finetune3
 	$(MAKE) campaign-finetune4
+	$(MAKE) campaign-finetune5
 .PHONY: model-reference
 model-reference: venv
 	$(PY) -m training.evaluate --model $(REF).onnx --data $(DATA) --split test novel --out reports/ref_v1_fp32 \

@@ -30,6 +30,27 @@ DENSE_MODES = ("auto", "on", "off")
 SCHEDULES = ("step", "cosine")
 
 
+def add_process_flags(p: argparse.ArgumentParser) -> None:
+    """The flags of where and how a training process runs (workers, threads, device, seed), shared by
+    training.train and training.train_classifier."""
+    p.add_argument("--no-augment", action="store_true", help="train without data augmentation")
+    p.add_argument("--workers", type=int, default=2, help="data-loader worker processes per training process")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (default: torch's)")
+    p.add_argument("--device", default="auto", help="auto (CUDA if available), cpu, cuda or cuda:N")
+    p.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
+    p.add_argument("--seed", type=int, default=0, help="seed of the weights, sampling and augmentation")
+
+
+def add_logging_flags(p: argparse.ArgumentParser, val_every_zero: str) -> None:
+    """Logging, validation and checkpoint cadence flags; ``val_every_zero`` says when --val-every 0 validates."""
+    p.add_argument("--log-every", type=int, default=20, help="steps per train_log.csv row")
+    p.add_argument("--val-every", type=int, default=500,
+                   help=f"steps between validations (0: only at {val_every_zero})")
+    p.add_argument("--val-samples", type=int, default=256, help="validation crops per validation")
+    p.add_argument("--checkpoint-minutes", type=float, default=10.0, help="minutes between last.pt saves")
+    p.add_argument("--no-progress", action="store_true", help="hide the tqdm progress bars")
+
+
 def add_recipe_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--curriculum", choices=("stages", "none"), default="stages",
                    help="stages: starmap, +canview, +depth (the paper); none: all three heads from step 0")

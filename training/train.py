@@ -43,7 +43,14 @@ from training.engine import NUM_STAGES, Curriculum, LoopSettings, StageBudget, T
 from training.losses import LossConfig
 from training.model import ModelConfig, build_model, config_from_dict
 from training.presets import PRESETS, get_preset
-from training.recipe import add_recipe_flags, check_recipe, make_optimizer, resolve_dense_targets
+from training.recipe import (
+    add_logging_flags,
+    add_process_flags,
+    add_recipe_flags,
+    check_recipe,
+    make_optimizer,
+    resolve_dense_targets,
+)
 from training.records import read_records
 from training.run_log import TRAIN_LOG_COLUMNS, VAL_LOG_COLUMNS, CsvLog
 from training.step import Precision, Progress
@@ -132,18 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="starmap Gaussian sigma in output-grid pixels (default: 1.75 at a 64 grid, scaled to the "
                         "preset's grid, e.g. 0.875 at 32)")
     p.add_argument("--depth-weight", type=float, default=1.0, help="weight of the depth loss term")
-    p.add_argument("--no-augment", action="store_true", help="train without data augmentation")
-    p.add_argument("--workers", type=int, default=2, help="data-loader worker processes per training process")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (default: torch's)")
-    p.add_argument("--device", default="auto", help="auto (CUDA if available), cpu, cuda or cuda:N")
-    p.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
-    p.add_argument("--seed", type=int, default=0, help="seed of the weights, sampling and augmentation")
+    add_process_flags(p)
     _add_start_flags(p)
-    p.add_argument("--log-every", type=int, default=20, help="steps per train_log.csv row")
-    p.add_argument("--val-every", type=int, default=500, help="steps between validations (0: only at stage ends)")
-    p.add_argument("--val-samples", type=int, default=256, help="validation crops per validation")
-    p.add_argument("--checkpoint-minutes", type=float, default=10.0, help="minutes between last.pt saves")
-    p.add_argument("--no-progress", action="store_true", help="hide the tqdm progress bars")
+    add_logging_flags(p, val_every_zero="stage ends")
     add_recipe_flags(p)
     return p
 

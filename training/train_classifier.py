@@ -31,7 +31,7 @@ from training.checkpoint import load_checkpoint
 from training.distributed import Distributed, wrap_model
 from training.engine import NUM_STAGES, StageBudget, TrainingRun
 from training.model import config_from_dict
-from training.recipe import add_recipe_flags, check_recipe, make_optimizer
+from training.recipe import add_logging_flags, add_process_flags, add_recipe_flags, check_recipe, make_optimizer
 from training.step import Precision, Progress, check_finite, to_device
 from training.train import build_loaders, execute, prepare_run_dir, train_config
 from training.viewpoint_classifier import (
@@ -99,23 +99,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="fraction of the run after which the rate is multiplied by --lr-drop-factor (default never)",
     )
     p.add_argument("--lr-drop-factor", type=float, default=0.1, help="learning-rate multiplier of --lr-drop-at")
-    p.add_argument("--no-augment", action="store_true", help="train without data augmentation")
-    p.add_argument("--workers", type=int, default=2, help="data-loader worker processes per training process")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process (default: torch's)")
-    p.add_argument("--device", default="auto", help="auto (CUDA if available), cpu, cuda or cuda:N")
-    p.add_argument("--no-amp", action="store_true", help="disable mixed precision on CUDA")
-    p.add_argument("--seed", type=int, default=0, help="seed of the weights, sampling and augmentation")
+    add_process_flags(p)
     p.add_argument("--resume", default=None, help="classifier checkpoint to continue (weights, optimiser, step)")
     p.add_argument(
         "--init-from",
         default=None,
         help="classifier checkpoint whose weights start a new run (fresh optimiser and schedule)",
     )
-    p.add_argument("--log-every", type=int, default=20, help="steps per train_log.csv row")
-    p.add_argument("--val-every", type=int, default=500, help="steps between validations (0: only at the end)")
-    p.add_argument("--val-samples", type=int, default=256, help="validation crops per validation")
-    p.add_argument("--checkpoint-minutes", type=float, default=10.0, help="minutes between last.pt saves")
-    p.add_argument("--no-progress", action="store_true", help="hide the tqdm progress bars")
+    add_logging_flags(p, val_every_zero="the end")
     add_recipe_flags(p)
     # The loaders and recipe checks of training.train read these; the classifier has one stage and no heatmap.
     p.set_defaults(curriculum="none", start_stage=1, sigma=None)
