@@ -413,9 +413,22 @@ def evaluate_model(model: ConfidenceModel, data: CalibrationData, unseen_groups=
                                            "auroc": auroc(p[mask], held.plain_errors[mask] < model.max_error)}
         if held.error_vectors is not None:
             report[name]["covariance"] = covariance_check(model, p[mask], held.error_vectors[mask])
+        if held.category is not None:
+            report[name]["by_category"] = category_calibration(p[mask], held.errors[mask], held.category[mask],
+                                                               model.max_error)
         if loco and name.removeprefix("group:") in unseen_groups:
             report[name]["leave_one_category_out"] = loco_metrics(model, held.subset(mask), loco)
     return report, p, held
+
+
+def category_calibration(probabilities, errors, categories, max_error: float = DEFAULT_MAX_ERROR) -> dict:
+    """Per category: n, mean confidence and the observed rate of error < max_error (errors (N,) rad): where a
+    set's miscalibration comes from (one category over-confident, another under-), which one ECE hides."""
+    p, labels, categories = np.asarray(probabilities, float), np.asarray(errors) < max_error, np.asarray(categories)
+    return {str(name): {"n": int(np.sum(categories == name)),
+                        "mean_confidence": float(p[categories == name].mean()),
+                        "positive_rate": float(labels[categories == name].mean())}
+            for name in sorted(set(categories.tolist()))}
 
 
 def loco_metrics(model: ConfidenceModel, held: CalibrationData, offsets: dict[str, float]) -> dict:

@@ -267,3 +267,13 @@ def test_missing_template_features_are_kept_and_standardised_without_them(tmp_pa
     model = cal.fit_confidence_model(data)
     p = model.predict(data.features)
     assert np.all(np.isfinite(p))  # every kept object gets a confidence, with or without its template
+
+
+def test_category_calibration_shows_which_category_is_over_confident():
+    # one category with confidence 0.8 and half right, one with 0.2 and half right: the set's mean matches the
+    # rate (0.5 against 0.5), the breakdown shows both miscalibrations
+    confidence = np.array([0.8] * 4 + [0.2] * 4)
+    errors = np.radians([10, 10, 50, 50, 10, 10, 50, 50])
+    out = cal.category_calibration(confidence, errors, np.array(["boat"] * 4 + ["bed"] * 4))
+    assert out == {"bed": {"n": 4, "mean_confidence": pytest.approx(0.2), "positive_rate": 0.5},
+                   "boat": {"n": 4, "mean_confidence": pytest.approx(0.8), "positive_rate": 0.5}}
