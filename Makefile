@@ -82,8 +82,10 @@ campaign-finetune: campaign-data-dense
 
 ## make campaign-continue: one more link of the chain: campaign-finetune's recipe and data (not generated again;
 ## make train has just made them) for CONTINUE_MINUTES from CONTINUE_FROM's weights into CONTINUE_TO.
-## campaign-finetune2 (the third run), campaign-finetune3 (the fourth), campaign-finetune4 (the fifth) and
-## campaign-finetune5 (the sixth) are its uses in the chain: validation still rose at each run's learning-rate drop, so the recipe had not converged in one sitting.
+## campaign-finetune2 (the third run), campaign-finetune3 (the fourth) and campaign-finetune4 (the fifth, the shipped
+## model) are its uses in the chain: validation still rose at each run's learning-rate drop, so the recipe had not
+## converged in one sitting. campaign-finetune5 is the next link (not yet run to the end: the sixth run's machine was
+## shut down, checkpoints and all); on a machine without the fifth run's checkpoint, make campaign-import first.
 CAMPAIGN3_RUN ?= runs/lite0_d2
 CAMPAIGN3_MINUTES ?= 100
 CAMPAIGN4_RUN ?= runs/lite0_d3
@@ -93,9 +95,9 @@ CAMPAIGN5_MINUTES ?= 80
 CAMPAIGN6_RUN ?= runs/lite0_d5
 CAMPAIGN6_MINUTES ?= 85
 # alone, campaign-continue repeats the last link; give all three to add a new one
-CONTINUE_FROM ?= $(CAMPAIGN5_RUN)
-CONTINUE_TO ?= $(CAMPAIGN6_RUN)
-CONTINUE_MINUTES ?= $(CAMPAIGN6_MINUTES)
+CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
+CONTINUE_TO ?= $(CAMPAIGN5_RUN)
+CONTINUE_MINUTES ?= $(CAMPAIGN5_MINUTES)
 .PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4 campaign-finetune5
 campaign-continue: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
@@ -109,6 +111,16 @@ campaign-finetune4:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN4_RUN) CONTINUE_TO=$(CAMPAIGN5_RUN) CONTINUE_MINUTES=$(CAMPAIGN5_MINUTES)
 campaign-finetune5:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN5_RUN) CONTINUE_TO=$(CAMPAIGN6_RUN) CONTINUE_MINUTES=$(CAMPAIGN6_MINUTES)
+
+## make campaign-import: the shipped model's weights back as the fifth run's checkpoint ($(CAMPAIGN5_RUN)/last.pt,
+## with the config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of
+## campaign-data-dense (training.onnx_import): checkpoints never ship, so a fresh machine continues the chain from
+## here. IMPORT_OUT moves it elsewhere.
+IMPORT_OUT ?= $(CAMPAIGN5_RUN)
+.PHONY: campaign-import
+campaign-import: venv
+	@test -f $(CAMPAIGN_DENSE_DATA)/val.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
+	$(PY) -m training.onnx_import --model $(MODEL) --data $(CAMPAIGN_DENSE_DATA) --samples 64 --out $(IMPORT_OUT)/last.pt
 
 ## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
 ## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.
@@ -135,7 +147,7 @@ classifier-eval: venv
 ## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
 ## The confidence model is fitted afterwards by make confidence.
 DATA := $(CAMPAIGN_DATA)
-RUN ?= $(CAMPAIGN6_RUN)
+RUN ?= $(CAMPAIGN5_RUN)
 # the runs of the shipped chain for the validation curves: $(RUN) and its --init-from ancestors, first run first
 CHAIN_RUNS = --chain $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
@@ -146,7 +158,6 @@ train: campaign-train
 	$(MAKE) campaign-finetune2
 	$(MAKE) campaign-finetune3
 	$(MAKE) campaign-finetune4
-	$(MAKE) campaign-finetune5
 .PHONY: model-reference
 model-reference: venv
 	$(PY) -m training.evaluate --model $(REF).onnx --data $(DATA) --split test novel --out reports/ref_v1_fp32 \

@@ -1,0 +1,301 @@
+"""Rebuild a training checkpoint from an exported StarMap ONNX model, to fine-tune the shipped model.
+
+``python -m training.onnx_import --model starmap_ros/models/starmap_default.onnx --data data/synthetic/campaign_dense
+--out runs/lite0_d4/last.pt`` writes a ``training.checkpoint`` file (weights, the model / loss / train configs,
+progress and last validation figures of the ``starmap.config`` metadata) that ``training.train --init-from``
+takes. Checkpoints are never committed, so this is how a fresh machine continues the training chain (or a user
+fine-tunes the shipped model on their own data) from the one artefact that ships.
+
+The exporter (TorchScript, eval mode) folds each BatchNorm that follows a convolution into it: the file holds
+the folded weight W' and bias b' per output channel, not the convolution and the BN's (gamma, beta, mean, var)
+apart. Those cannot be told apart from W' alone, so the BN is re-parameterised instead: on ``--data`` images
+the convolution gets W' / s (no bias), s the per-channel standard deviation of W'x, and the BN the running
+statistics (mu / s, 1) of that output, gamma = s sqrt(1 + eps) and beta = mu + b'. In eval mode that is exactly
+W'x + b' (the exported function; checked against ONNX Runtime). In train mode the BN normalises by the batch, as
+the original did, so fine-tuning starts near where the exported model is; near, not at: the scale of the
+original's BN input is lost in the fold, so its eps weighs a little differently (unit variance makes it
+negligible). BNs the exporter kept (after transposed convolutions) and every other tensor are copied by name.
+Also written beside ``--out``: ``config.json`` and ``summary.json``, the run record of the exported run as far
+as the metadata holds it, with ``imported_from`` naming the model.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import onnx
+import torch
+from onnx import numpy_helper
+from torch import nn
+
+from starmap_ros.runtime.model_spec import INPUT_NAME, OUTPUT_NAME
+from training.checkpoint import make_checkpoint, save_checkpoint
+from training.model import LastStack, build_model, config_from_dict
+
+WRAPPER_PREFIX = "model."  # export wraps the network in LastStack, whose attribute is ``model``
+PARITY_TOLERANCE = 1e-4
+
+
+@dataclass
+class FoldedConv:
+    """One convolution of the network in execution order, and the BatchNorm that consumes its output (or None)."""
+
+    name: str
+    conv: nn.Conv2d
+    bn: nn.BatchNorm2d | None
+
+
+def exported_config(proto: onnx.ModelProto, path: str) -> dict[str, Any]:
+    """The ``starmap.config`` metadata (model, loss and train configs, progress, metrics) of an exported model."""
+    metadata = {p.key: p.value for p in proto.metadata_props}
+    if "starmap.config" not in metadata:
+        raise ValueError(f"--model {path}: no starmap.config metadata; export it with python -m training.export")
+    config = json.loads(metadata["starmap.config"])
+    if not config.get("model_config"):
+        raise ValueError(f"--model {path}: its starmap.config has no model_config (exported without a checkpoint)")
+    return config
+
+
+def conv_order(model: nn.Module, example: torch.Tensor) -> list[FoldedConv]:
+    """The ``nn.Conv2d`` modules of ``model`` in the order a forward pass runs them, each with the BatchNorm
+    that takes its output directly (the pairs the exporter folds)."""
+    names = {m: n for n, m in model.named_modules()}
+    order: list[FoldedConv] = []
+    # id -> (entry, output): holding the output keeps its id from being reused by a later tensor
+    by_output: dict[int, tuple[FoldedConv, torch.Tensor]] = {}
+    handles = []
+
+    def on_conv(module, inputs, output):
+        entry = FoldedConv(names[module], module, None)
+        order.append(entry)
+        by_output[id(output)] = (entry, output)
+
+    def on_bn(module, inputs):
+        found = by_output.get(id(inputs[0]))
+        if found is not None and found[1] is inputs[0]:
+            found[0].bn = module
+
+    for module in model.modules():
+        if type(module) is nn.BatchNorm2d:
+            handles.append(module.register_forward_pre_hook(on_bn))
+        elif isinstance(module, nn.Conv2d):
+            handles.append(module.register_forward_hook(on_conv))
+    try:
+        with torch.no_grad():
+            model.eval()(example)
+    finally:
+        for handle in handles:
+            handle.remove()
+    return order
+
+
+def _folded_conv_weights(proto: onnx.ModelProto, named: set[str]) -> list[tuple[np.ndarray, np.ndarray | None]]:
+    """(W', b') of the graph's Conv nodes whose weight is not a named network tensor, in graph order."""
+    inits = {i.name: i for i in proto.graph.initializer}
+    folded = []
+    for node in proto.graph.node:
+        if node.op_type != "Conv" or node.input[1] in named:
+            continue
+        if node.input[1] not in inits:
+            raise ValueError(f"Conv node {node.name}: its weight {node.input[1]} is not an initializer")
+        bias = numpy_helper.to_array(inits[node.input[2]]) if len(node.input) > 2 and node.input[2] else None
+        folded.append((numpy_helper.to_array(inits[node.input[1]]), bias))
+    return folded
+
+
+def _copy(target: torch.Tensor, value: np.ndarray, what: str) -> None:
+    if tuple(target.shape) != tuple(value.shape):
+        raise ValueError(f"{what}: the model file has shape {tuple(value.shape)}, the preset {tuple(target.shape)}; "
+                         "the file was not exported from this network")
+    with torch.no_grad():
+        target.copy_(torch.from_numpy(np.array(value)).to(target.dtype))
+
+
+def load_named(model: nn.Module, proto: onnx.ModelProto) -> set[str]:
+    """Copy every state-dict tensor the file keeps under its own name; returns the initializer names used."""
+    inits = {i.name: i for i in proto.graph.initializer}
+    state = model.state_dict()
+    used = set()
+    for key, tensor in state.items():
+        name = WRAPPER_PREFIX + key
+        if name in inits:
+            _copy(tensor, numpy_helper.to_array(inits[name]), name)
+            used.add(name)
+    return used
+
+
+def _set_identity(bn: nn.BatchNorm2d, shift: np.ndarray | None) -> None:
+    """BN that passes its input through in eval mode, plus ``shift`` (the folded bias b')."""
+    with torch.no_grad():
+        bn.running_mean.zero_()
+        bn.running_var.fill_(1.0 - bn.eps)
+        bn.weight.fill_(1.0)
+        bn.bias.copy_(torch.zeros_like(bn.bias) if shift is None else torch.from_numpy(np.array(shift)))
+
+
+def load_folded(order: list[FoldedConv], folded: list[tuple[np.ndarray, np.ndarray | None]],
+                named: set[str]) -> list[FoldedConv]:
+    """Give each convolution not loaded by name its (W', b'): with a BN after it, W' goes to the convolution and
+    b' to the BN's shift (BN as identity for now); returns those with a BN, for ``calibrate_bn``."""
+    pending = [e for e in order if WRAPPER_PREFIX + e.name + ".weight" not in named]
+    if len(pending) != len(folded):
+        raise ValueError(f"the model file has {len(folded)} folded convolutions, the preset {len(pending)}; "
+                         "the file was not exported from this network")
+    with_bn = []
+    for entry, (weight, bias) in zip(pending, folded):
+        _copy(entry.conv.weight, weight, f"{entry.name}.weight")
+        if entry.bn is None:
+            if (bias is None) != (entry.conv.bias is None):
+                raise ValueError(f"{entry.name}: bias in the file and in the preset disagree")
+            if bias is not None:
+                _copy(entry.conv.bias, bias, f"{entry.name}.bias")
+            continue
+        if entry.conv.bias is not None:
+            with torch.no_grad():
+                entry.conv.bias.zero_()
+        _set_identity(entry.bn, bias)
+        with_bn.append(entry)
+    return with_bn
+
+
+def calibrate_bn(model: nn.Module, entries: list[FoldedConv], images: torch.Tensor) -> None:
+    """Set each re-parameterised BN's running statistics to those of its input on ``images`` (N, 3, S, S), and
+    gamma, beta so the eval-mode output is unchanged (see the module docstring)."""
+    sums: dict[nn.BatchNorm2d, list[torch.Tensor]] = {}
+
+    def on_bn(module, inputs):
+        x = inputs[0].double()
+        dims = (0, 2, 3)
+        sums[module] = [x.mean(dims), x.var(dims, unbiased=False)]
+
+    handles = [e.bn.register_forward_pre_hook(on_bn) for e in entries]
+    try:
+        with torch.no_grad():
+            model.eval()(images)
+    finally:
+        for handle in handles:
+            handle.remove()
+    with torch.no_grad():
+        for entry in entries:
+            bn = entry.bn
+            mean, var = sums[bn]
+            # unit-variance convolution output, so eps weighs on the BN as little as it can (see the docstring)
+            scale = torch.where(var > 1e-12, torch.sqrt(var), torch.ones_like(var))
+            shape = (-1,) + (1,) * (entry.conv.weight.ndim - 1)
+            entry.conv.weight.div_(scale.view(shape).to(entry.conv.weight.dtype))
+            mean, var, shift = mean / scale, var / scale**2, bn.bias.double().clone()
+            bn.running_mean.copy_(mean.to(bn.running_mean.dtype))
+            bn.running_var.copy_(var.to(bn.running_var.dtype))
+            bn.weight.copy_((scale * torch.sqrt(var + bn.eps)).to(bn.weight.dtype))
+            bn.bias.copy_((mean * scale + shift).to(bn.bias.dtype))
+
+
+def parity_with_file(model: nn.Module, path: str, images: torch.Tensor) -> float:
+    """Max abs difference between the rebuilt network (eval) and ONNX Runtime on ``images``."""
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        expected = LastStack(model).eval()(images).numpy()
+    got = session.run([OUTPUT_NAME], {INPUT_NAME: images.numpy()})[0]
+    return float(np.max(np.abs(got - expected)))
+
+
+def import_model(path: str, images: torch.Tensor) -> tuple[nn.Module, dict[str, Any]]:
+    """The network of the exported model ``path`` with its weights (eval mode) and its ``starmap.config``.
+
+    ``images`` (N, 3, S, S) normalised as the model's input, N >= 2: the BN statistics' calibration set, e.g.
+    training crops. Raises ValueError when the file is not a StarMap export or parity fails.
+    """
+    proto = onnx.load(path)
+    config = exported_config(proto, path)
+    model_config = config_from_dict(config["model_config"])
+    # pretrained encoder weights would only be overwritten: skip reading them
+    model = build_model(replace(model_config, pretrained=False) if hasattr(model_config, "pretrained")
+                        else model_config)
+    size = model_config.input_size
+    if images.ndim != 4 or tuple(images.shape[1:]) != (3, size, size) or images.shape[0] < 2:
+        raise ValueError(f"calibration images of shape {tuple(images.shape)}: need (N >= 2, 3, {size}, {size})")
+    order = conv_order(model, images[:2])
+    named = load_named(model, proto)
+    with_bn = load_folded(order, _folded_conv_weights(proto, named), named)
+    calibrate_bn(model, with_bn, images)
+    worst = parity_with_file(model, path, images[: min(len(images), 8)])
+    if worst > PARITY_TOLERANCE:
+        raise ValueError(f"--model {path}: the rebuilt network differs from the file by {worst:.3g} "
+                         f"(> {PARITY_TOLERANCE}); it was not exported from this network")
+    return model.eval(), config
+
+
+def calibration_images(data: str, split: str, count: int, input_size: int, output_size: int,
+                       seed: int = 0) -> torch.Tensor:
+    """``count`` crops (count, 3, S, S) of a random subset of ``split`` of the cache ``data``, normalised as in
+    training, without augmentation."""
+    from training.dataset import StarMapDataset
+    from training.targets import TargetConfig
+    from training.train import load_split
+
+    records = load_split(data, split)
+    dataset = StarMapDataset(records, data, TargetConfig(input_size=input_size, output_size=output_size))
+    order = np.random.default_rng(seed).permutation(len(records))[:count]
+    if len(order) < 2:
+        raise ValueError(f"--data {data}: split {split!r} has {len(records)} samples; the BN calibration needs >= 2")
+    return torch.stack([torch.as_tensor(dataset[int(i)]["image"]) for i in sorted(order)])
+
+
+def run_record(config: dict[str, Any], model_path: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``config.json`` and ``summary.json`` of the exported run, from its metadata (no CSV logs: they do not
+    ship). The wall time is the run's elapsed training time, as its own summary had it."""
+    imported = {"imported_from": os.path.normpath(model_path)}
+    facts = {"model": config["model_config"], "loss": config.get("loss_config", {}),
+             "train": config.get("train_config", {}), **imported}
+    progress = config.get("progress", {})
+    summary = {"progress": progress, "metrics": config.get("metrics", {}),
+               "wall_time_s": float(progress.get("elapsed_s", 0.0)), **imported}
+    return facts, summary
+
+
+def write_import(model: nn.Module, config: dict[str, Any], model_path: str, out: str) -> dict[str, Any]:
+    """Write the checkpoint ``out`` and the run record beside it; returns the report printed by ``main``."""
+    checkpoint = make_checkpoint(model, None, config.get("progress", {}), config.get("train_config", {}),
+                                 config.get("loss_config", {}), config.get("metrics", {}))
+    checkpoint["model_config"] = dict(config["model_config"])  # as trained (pretrained flag included)
+    save_checkpoint(out, checkpoint)
+    facts, summary = run_record(config, model_path)
+    folder = os.path.dirname(os.path.abspath(out))
+    for name, value in (("config.json", facts), ("summary.json", summary)):
+        with open(os.path.join(folder, name), "w", encoding="utf-8") as f:
+            json.dump(value, f, indent=2)
+    return {"out": out, "model": model_path, "step": summary["progress"].get("step"),
+            "trained_command": facts["train"].get("command")}
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(prog="python -m training.onnx_import", description=__doc__.split("\n\n")[0])
+    p.add_argument("--model", required=True, help="ONNX model written by training.export (e.g. the shipped one)")
+    p.add_argument("--data", required=True, help="synthetic cache whose crops calibrate the BN statistics")
+    p.add_argument("--split", default="val", help="split of --data to calibrate on (default val)")
+    p.add_argument("--samples", type=int, default=64, help="calibration crops (default 64, at least 2)")
+    p.add_argument("--out", required=True, help="checkpoint to write, e.g. runs/lite0_d4/last.pt")
+    p.add_argument("--seed", type=int, default=0, help="seed of the calibration subset")
+    args = p.parse_args(argv)
+    if not os.path.isfile(args.model):
+        raise SystemExit(f"--model {args.model}: no such file")
+    try:
+        config = exported_config(onnx.load(args.model, load_external_data=False), args.model)
+        model_config = config_from_dict(config["model_config"])
+        images = calibration_images(args.data, args.split, args.samples, model_config.input_size,
+                                    model_config.output_size, args.seed)
+        model, config = import_model(args.model, images)
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from exc
+    print(json.dumps(write_import(model, config, args.model, args.out)))
+
+
+if __name__ == "__main__":
+    main()
