@@ -4,6 +4,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
+comma := ,
 
 .PHONY: venv vision-msgs test test-long lint samples demo soak bench data train model eval-wide clean
 
@@ -180,6 +181,9 @@ model: venv
 	$(MAKE) model-card
 ## make model-card: the table, the validation curve and the card from the reports make model, model-reference and
 ## classifier-eval wrote (no export or evaluation), then the confidence section from make confidence's reports.
+## It saves the chain's record (config.json, summary.json, logs of every run of $(RUN)'s chain found here) to
+## docs/campaign/ and reads runs not on this machine from there (training.run_record). The classifier's row needs
+## classifier-eval's reports (after make campaign-classifier); without them the table leaves it out.
 .PHONY: model-card
 model-card: venv
 	$(PY) -m training.model_table --out reports/model_table --reference cpu_small_v1 \
@@ -188,7 +192,9 @@ model-card: venv
 		--model lite0_128=$(MODEL):reports/model_realmesh,reports/model_fp32 \
 		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
 		--flip-model lite0_128_flip=$(MODEL):reports/model_fp32_flip \
-		--baseline classifier_lite0_128=reports/classifier_realmesh,reports/classifier_fp32
+		$(if $(wildcard reports/classifier_fp32/report.json),--baseline \
+		classifier_lite0_128=reports/classifier_realmesh$(comma)reports/classifier_fp32,)
+	$(PY) -m training.run_record $(CHAIN_RUNS)
 	$(PY) -m training.val_curve $(CHAIN_RUNS) --out docs/val_curves.png
 	$(if $(wildcard $(CLASSIFIER_RUN)/val_log.csv),$(PY) -m training.val_curve $(CHAIN_RUNS) --run $(CLASSIFIER_RUN) \
 		--out docs/val_curves_classifier.png,@echo "no $(CLASSIFIER_RUN): run make campaign-classifier")

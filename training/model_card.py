@@ -10,7 +10,9 @@ wrote for the FP32 and INT8 models (tables and latency), and with ``--confidence
 of the orientation confidence (the JSON ``python -m training.calibrate`` prints, which ``make confidence`` saves
 as ``reports/confidence/<model>.json``; the confidence model JSON's ``info.metrics`` is read too). Nothing in
 the card is typed in by hand. A run started with ``--init-from`` (fine-tuning) is listed after the runs it
-descends from, with the total wall time.
+descends from, with the total wall time; a run not on this machine is read from the chain's committed record
+(``docs/campaign``, ``training.run_record``), and a run whose directory was lost before the record existed keeps
+the lines its card had (the record's ``card_lines``).
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ import hashlib
 import json
 import os
 from typing import Any
+
+from training.run_record import RECORD_DIR, run_file
 
 AIM = {"acc_pi6": 0.85, "med_err_deg": 10.0}
 CONFIDENCE_AIM = {"auroc": 0.85, "ece": 0.05}  # issue 17's aim on held-out renders
@@ -123,11 +127,12 @@ def _target_words(train: dict[str, Any]) -> str:
     return "; " + ", ".join(flags) if flags else ""
 
 
-def run_chain(run: str) -> list[str]:
-    """The run directories that led to ``run``, first run first: each ``--init-from`` points at its parent's."""
+def run_chain(run: str, record_dir: str = RECORD_DIR) -> list[str]:
+    """The run directories that led to ``run``, first run first: each ``--init-from`` points at its parent's.
+    A run's files come from its directory, else from its committed record (``training.run_record``)."""
     chain = [os.path.normpath(run)]
     while True:
-        parent = _load_json(os.path.join(chain[0], "config.json"))["train"].get("init_from")
+        parent = _load_json(run_file(chain[0], "config.json", record_dir))["train"].get("init_from")
         if not parent:
             return chain
         parent_run = os.path.normpath(os.path.dirname(parent))
@@ -155,12 +160,15 @@ def _curriculum_line(train: dict[str, Any]) -> str:
     return f"- Curriculum: stage 1 starmap, stage 2 + canview, stage 3 + depth; {budget}."
 
 
-def _run_lines(run: str) -> tuple[list[str], float]:
+def _run_lines(run: str, record_dir: str = RECORD_DIR) -> tuple[list[str], float]:
     """The card's lines of one run and its wall time (s)."""
-    config = _load_json(os.path.join(run, "config.json"))
-    summary = _load_json(os.path.join(run, "summary.json"))
-    train, loss = config["train"], config["loss"]
+    summary_path = run_file(run, "summary.json", record_dir)
+    config, summary = _load_json(run_file(run, "config.json", record_dir)), _load_json(summary_path)
     wall_s = float(summary.get("wall_time_s", 0.0))
+    if config.get("card_lines"):  # a run whose directory was lost: its record keeps the card's own lines
+        return [*config["card_lines"], f"- Record: `{os.path.dirname(summary_path)}/`, {config['record_source']}."], \
+            wall_s
+    train, loss = config["train"], config["loss"]
     metrics = summary.get("metrics", {})
     steps = int(summary.get("progress", {}).get("step", 0))
     crops = steps * int(train["batch_size"]) * int(train.get("world_size") or 1)
@@ -172,7 +180,7 @@ def _run_lines(run: str) -> tuple[list[str], float]:
         _curriculum_line(train),
         f"- Command: `{train['command']}` (torch {train.get('torch')}, world size {train.get('world_size')}).",
         f"- Trained {steps} steps ({crops} crops, {epochs:.1f} epochs) in {wall_s / 60:.1f} min wall time on the CPU "
-        f"(`{os.path.join(run, 'summary.json')}`; loss curves in `train_log.csv`, `val_log.csv`).",
+        f"(`{summary_path}`; loss curves in `train_log.csv`, `val_log.csv`).",
         f"- Final validation ({metrics.get('n')} val crops, depth solver): Acc@pi/6 "
         f"{float(metrics.get('acc_pi6', float('nan'))):.3f}, MedErr "
         f"{float(metrics.get('med_err_deg', float('nan'))):.1f} deg.",
@@ -180,14 +188,14 @@ def _run_lines(run: str) -> tuple[list[str], float]:
     return lines, wall_s
 
 
-def _training_lines(run: str) -> list[str]:
-    chain = run_chain(run)
-    model = _load_json(os.path.join(run, "config.json"))["model"]
-    preset = _load_json(os.path.join(run, "config.json"))["train"]["preset"]
+def _training_lines(run: str, record_dir: str = RECORD_DIR) -> list[str]:
+    chain = run_chain(run, record_dir)
+    config = _load_json(run_file(run, "config.json", record_dir))
+    model, preset = config["model"], config["train"]["preset"]
     lines = [f"- Preset `{preset}`: {json.dumps(model)}"]
     total_s = 0.0
     for i, part in enumerate(chain, start=1):
-        part_lines, wall_s = _run_lines(part)
+        part_lines, wall_s = _run_lines(part, record_dir)
         total_s += wall_s
         if len(chain) > 1:
             lines += ["", f"Run {i} of {len(chain)}: `{part}`", ""]
@@ -295,7 +303,7 @@ def confidence_card_lines(path: str) -> list[str]:
 
 
 def build_card(args: argparse.Namespace) -> str:
-    config = _load_json(os.path.join(args.run, "config.json"))
+    config = _load_json(run_file(args.run, "config.json"))
     data = config["train"]["data"]
     fp32 = _load_json(os.path.join(args.fp32_report, "report.json"))
     size_mib = os.path.getsize(args.model) / 2**20

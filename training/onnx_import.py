@@ -15,8 +15,8 @@ W'x + b' (the exported function; checked against ONNX Runtime). In train mode th
 the original did, so fine-tuning starts near where the exported model is; near, not at: the scale of the
 original's BN input is lost in the fold, so its eps weighs a little differently (unit variance makes it
 negligible). BNs the exporter kept (after transposed convolutions) and every other tensor are copied by name.
-Also written beside ``--out``: ``config.json`` and ``summary.json``, the run record of the exported run as far
-as the metadata holds it, with ``imported_from`` naming the model.
+The run's record (``config.json``, ``summary.json``, logs) is not in the file: the model card reads it from the
+chain's committed record (``training.run_record``).
 """
 
 from __future__ import annotations
@@ -248,31 +248,15 @@ def calibration_images(data: str, split: str, count: int, input_size: int, outpu
     return torch.stack([torch.as_tensor(dataset[int(i)]["image"]) for i in sorted(order)])
 
 
-def run_record(config: dict[str, Any], model_path: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """``config.json`` and ``summary.json`` of the exported run, from its metadata (no CSV logs: they do not
-    ship). The wall time is the run's elapsed training time, as its own summary had it."""
-    imported = {"imported_from": os.path.normpath(model_path)}
-    facts = {"model": config["model_config"], "loss": config.get("loss_config", {}),
-             "train": config.get("train_config", {}), **imported}
-    progress = config.get("progress", {})
-    summary = {"progress": progress, "metrics": config.get("metrics", {}),
-               "wall_time_s": float(progress.get("elapsed_s", 0.0)), **imported}
-    return facts, summary
-
-
 def write_import(model: nn.Module, config: dict[str, Any], model_path: str, out: str) -> dict[str, Any]:
-    """Write the checkpoint ``out`` and the run record beside it; returns the report printed by ``main``."""
+    """Write the checkpoint ``out``; returns the report printed by ``main``."""
     checkpoint = make_checkpoint(model, None, config.get("progress", {}), config.get("train_config", {}),
                                  config.get("loss_config", {}), config.get("metrics", {}))
     checkpoint["model_config"] = dict(config["model_config"])  # as trained (pretrained flag included)
     save_checkpoint(out, checkpoint)
-    facts, summary = run_record(config, model_path)
-    folder = os.path.dirname(os.path.abspath(out))
-    for name, value in (("config.json", facts), ("summary.json", summary)):
-        with open(os.path.join(folder, name), "w", encoding="utf-8") as f:
-            json.dump(value, f, indent=2)
-    return {"out": out, "model": model_path, "step": summary["progress"].get("step"),
-            "trained_command": facts["train"].get("command")}
+    train = config.get("train_config", {})
+    return {"out": out, "model": model_path, "step": config.get("progress", {}).get("step"),
+            "trained_command": train.get("command")}
 
 
 def main(argv: list[str] | None = None) -> None:

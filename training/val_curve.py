@@ -8,7 +8,8 @@ Each run directory's ``val_log.csv`` (written by ``training.engine``: one row pe
 seconds since that run started, ``acc_pi6`` the plain Acc@pi/6 and ``med_err_deg`` the plain median rotation
 error in degrees on the run's validation subset) gives one curve. A run started with ``--init-from`` from another
 listed run is drawn after it: its times are shifted by the parent's total wall time (``summary.json``), so a chain
-reads as one curve over the whole campaign. Written: the PNG (Acc@pi/6 and MedErr against hours) and, beside it,
+reads as one curve over the whole campaign. A run not on this machine is read from the chain's committed record
+(``training.run_record``). Written: the PNG (Acc@pi/6 and MedErr against hours) and, beside it,
 a CSV of every plotted point.
 """
 
@@ -24,6 +25,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (backend first)
+
+from training.run_record import RECORD_DIR, run_file  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -44,28 +47,29 @@ def _read_json(path: str) -> dict:
         return {}
 
 
-def _parent(run: str) -> str | None:
-    init = _read_json(os.path.join(run, "config.json")).get("train", {}).get("init_from")
+def _parent(run: str, record_dir: str) -> str | None:
+    init = _read_json(run_file(run, "config.json", record_dir)).get("train", {}).get("init_from")
     return os.path.normpath(os.path.dirname(init)) if init else None
 
 
-def _wall_s(run: str) -> float:
-    return float(_read_json(os.path.join(run, "summary.json")).get("wall_time_s", 0.0))
+def _wall_s(run: str, record_dir: str) -> float:
+    return float(_read_json(run_file(run, "summary.json", record_dir)).get("wall_time_s", 0.0))
 
 
-def chain_offset_s(run: str, runs: set[str]) -> float:
+def chain_offset_s(run: str, runs: set[str], record_dir: str = RECORD_DIR) -> float:
     """Wall seconds of the listed runs ``run`` descends from through ``--init-from`` (0 for a root run)."""
-    offset, parent, seen = 0.0, _parent(run), {run}
+    offset, parent, seen = 0.0, _parent(run, record_dir), {run}
     while parent is not None and parent in runs and parent not in seen:
-        offset += _wall_s(parent)
+        offset += _wall_s(parent, record_dir)
         seen.add(parent)
-        parent = _parent(parent)
+        parent = _parent(parent, record_dir)
     return offset
 
 
-def read_curve(run: str, offset_s: float = 0.0) -> Curve:
-    """The run's ``val_log.csv`` as a Curve, times shifted by ``offset_s`` seconds; SystemExit if missing."""
-    path = os.path.join(run, "val_log.csv")
+def read_curve(run: str, offset_s: float = 0.0, record_dir: str = RECORD_DIR) -> Curve:
+    """The run's ``val_log.csv`` (from its directory, else its committed record) as a Curve, times shifted by
+    ``offset_s`` seconds; SystemExit if missing."""
+    path = run_file(run, "val_log.csv", record_dir)
     if not os.path.exists(path):
         raise SystemExit(f"val_curve: {path} does not exist; pass a run directory written by training.train")
     with open(path, encoding="utf-8") as f:
@@ -108,14 +112,16 @@ def main(argv: list[str] | None = None) -> None:
                         help="run directory: draws it and every run it descends from through --init-from, first "
                              "run first (repeatable; drawn before the --run directories)")
     parser.add_argument("--out", required=True, help="PNG to write (a .csv of the points is written beside it)")
+    parser.add_argument("--record-dir", default=RECORD_DIR,
+                        help=f"the chain's committed record, read for runs not on this machine (default {RECORD_DIR})")
     args = parser.parse_args(argv)
     if not args.run and not args.chain:
         parser.error("give at least one --run or --chain directory")
     from training.model_card import run_chain
 
-    listed = [r for c in args.chain for r in run_chain(c)] + [os.path.normpath(r) for r in args.run]
+    listed = [r for c in args.chain for r in run_chain(c, args.record_dir)] + [os.path.normpath(r) for r in args.run]
     runs = list(dict.fromkeys(listed))  # a run named twice is drawn once
-    curves = [read_curve(r, chain_offset_s(r, set(runs))) for r in runs]
+    curves = [read_curve(r, chain_offset_s(r, set(runs), args.record_dir), args.record_dir) for r in runs]
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     plot_curves(curves, args.out)
     write_points(curves, os.path.splitext(args.out)[0] + ".csv")

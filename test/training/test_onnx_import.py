@@ -117,9 +117,7 @@ def test_imported_checkpoint_starts_a_fine_tuning_run(tmp_path):
     import_main(["--model", path, "--data", cache, "--samples", "6", "--out", out])
     checkpoint = load_checkpoint(out)
     assert checkpoint["model_config"] == export_config({"model_config": original.config.to_dict()})["model_config"]
-    with open(os.path.join(os.path.dirname(out), "summary.json")) as f:
-        summary = json.load(f)
-    assert summary["wall_time_s"] == 12.5 and summary["imported_from"] == os.path.normpath(path)
+    assert checkpoint["progress"]["step"] == 7 and checkpoint["train_config"]["init_from"] == "runs/a/last.pt"
     run = str(tmp_path / "child")
     train_main(["--data", cache, "--out", run, "--preset", "tiny", "--stage-steps", "0,0,2", "--batch-size", "4",
                 "--workers", "0", "--val-every", "0", "--val-samples", "4", "--no-progress", "--init-from", out,
