@@ -133,6 +133,7 @@ CLASSIFIER_FLAGS := --input-size 128 --batch-size 16 --workers 1 --threads 2 --o
 campaign-classifier: campaign-data
 	$(PY) -m training.train_classifier --data $(CAMPAIGN_DATA) --out $(CLASSIFIER_RUN) $(CLASSIFIER_FLAGS) \
 		--time-budget-minutes $(CAMPAIGN_MINUTES) --seed 0
+CLASSIFIER_REPORTS = $(if $(wildcard reports/classifier_fp32/report.json),reports/classifier_realmesh$(comma)reports/classifier_fp32,docs/campaign/classifier_c1)
 classifier-eval: venv
 	$(PY) -m training.evaluate_classifier --checkpoint $(CLASSIFIER_RUN)/last.pt --data $(CAMPAIGN_DATA) \
 		--split test novel --out reports/classifier_fp32 --no-progress
@@ -182,8 +183,9 @@ model: venv
 ## make model-card: the table, the validation curve and the card from the reports make model, model-reference and
 ## classifier-eval wrote (no export or evaluation), then the confidence section from make confidence's reports.
 ## It saves the chain's record (config.json, summary.json, logs of every run of $(RUN)'s chain found here) to
-## docs/campaign/ and reads runs not on this machine from there (training.run_record). The classifier's row needs
-## classifier-eval's reports (after make campaign-classifier); without them the table leaves it out.
+## docs/campaign/ and reads runs not on this machine from there (training.run_record). The classifier's row comes
+## from classifier-eval's reports when they are here, else from its record (docs/campaign/classifier_c1/report.json:
+## the row of the card it was first measured for, its run having been lost with its machine).
 .PHONY: model-card
 model-card: venv
 	$(PY) -m training.model_table --out reports/model_table --reference cpu_small_v1 \
@@ -192,12 +194,10 @@ model-card: venv
 		--model lite0_128=$(MODEL):reports/model_realmesh,reports/model_fp32 \
 		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
 		--flip-model lite0_128_flip=$(MODEL):reports/model_fp32_flip \
-		$(if $(wildcard reports/classifier_fp32/report.json),--baseline \
-		classifier_lite0_128=reports/classifier_realmesh$(comma)reports/classifier_fp32,)
+		--baseline classifier_lite0_128=$(CLASSIFIER_REPORTS)
 	$(PY) -m training.run_record $(CHAIN_RUNS)
 	$(PY) -m training.val_curve $(CHAIN_RUNS) --out docs/val_curves.png
-	$(if $(wildcard $(CLASSIFIER_RUN)/val_log.csv),$(PY) -m training.val_curve $(CHAIN_RUNS) --run $(CLASSIFIER_RUN) \
-		--out docs/val_curves_classifier.png,@echo "no $(CLASSIFIER_RUN): run make campaign-classifier")
+	$(PY) -m training.val_curve $(CHAIN_RUNS) --run $(CLASSIFIER_RUN) --out docs/val_curves_classifier.png
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
