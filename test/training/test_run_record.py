@@ -73,3 +73,20 @@ def test_oversized_files_are_refused(tmp_path, monkeypatch):
     monkeypatch.setattr("training.run_record.MAX_FILE_BYTES", 10)
     with pytest.raises(SystemExit, match="not a run's log"):
         record_main(["--chain", run, "--record-dir", str(tmp_path / "record")])
+
+
+def test_the_committed_record_holds_the_shipped_models_chain():
+    """The shipped model's run and every run it descends from have a record in the repo, so the card can be
+    written on a machine that trained none of them."""
+    from starmap_ros.runtime.model_spec import ModelSpec
+    from training.export import read_metadata
+
+    spec = ModelSpec.from_metadata(read_metadata("starmap_ros/models/starmap_default.onnx"))
+    shipped = os.path.normpath(spec.config()["train_config"]["out"])
+    chain = run_chain(shipped)
+    assert chain[0] == "runs/lite0_c1" and chain[-1] == shipped and len(chain) >= 5
+    for run in chain:
+        with open(run_file(run, "summary.json")) as f:
+            assert json.load(f)["wall_time_s"] > 0
+        with open(run_file(run, "val_log.csv")) as f:
+            assert len(f.readlines()) > 2
