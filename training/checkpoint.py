@@ -65,6 +65,9 @@ def load_checkpoint(path: str, map_location: str | torch.device = "cpu") -> dict
     """Load with ``weights_only=True``; a missing file or a foreign format raises ValueError."""
     if not os.path.isfile(path):
         raise ValueError(f"checkpoint {path!r} does not exist; pass a .pt file written by training.train")
+    if path.endswith(".onnx"):
+        raise ValueError(f"checkpoint {path!r} is an exported model, not a checkpoint; rebuild one from it with "
+                         f"python -m training.onnx_import --model {path} --data DATA --out RUN/last.pt")
     try:
         checkpoint = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises several types for corrupt or unsafe pickles

@@ -107,6 +107,13 @@ def test_cli_reports_a_file_without_metadata(tmp_path, capsys):
         import_main(["--model", path, "--data", str(tmp_path), "--out", str(tmp_path / "x.pt")])
 
 
+def test_an_onnx_file_given_as_a_checkpoint_names_the_importer(tmp_path):
+    path = str(tmp_path / "shipped.onnx")
+    _export(_trained_like(StackedHourglass(HOURGLASS), 0), path)
+    with pytest.raises(ValueError, match="python -m training.onnx_import --model"):
+        load_checkpoint(path)
+
+
 def test_imported_checkpoint_starts_a_fine_tuning_run(tmp_path):
     cache = make_fake_cache(str(tmp_path / "cache"), {"train": 12, "val": 6}, size=96)
     torch.manual_seed(0)
