@@ -72,6 +72,25 @@ def is_network(module: nn.Module) -> bool:
     return isinstance(module, tuple(module_class for _, module_class in NETWORKS.values()))
 
 
+class FrozenStatsBatchNorm2d(nn.BatchNorm2d):
+    """A BatchNorm2d that normalises with its running statistics in train mode too (they never update); its
+    affine parameters still train. Same parameters and state dict as nn.BatchNorm2d (``freeze_bn_statistics``)."""
+
+    def train(self, mode: bool = True) -> FrozenStatsBatchNorm2d:
+        return super().train(False)
+
+
+def freeze_bn_statistics(model: nn.Module) -> int:
+    """Turn every nn.BatchNorm2d of ``model`` into a FrozenStatsBatchNorm2d in place; returns how many."""
+    count = 0
+    for module in model.modules():
+        if type(module) is nn.BatchNorm2d:
+            module.__class__ = FrozenStatsBatchNorm2d
+            module.eval()
+            count += 1
+    return count
+
+
 class LastStack(nn.Module):
     """Wraps a network to return only its last (N, 5, G, G) output (for export)."""
 

@@ -61,6 +61,10 @@ def add_recipe_flags(p: argparse.ArgumentParser) -> None:
                    help="step: --lr-drop-at; cosine: cosine decay over the whole budget to --min-lr-factor x --lr")
     p.add_argument("--min-lr-factor", type=float, default=0.01, help="cosine schedule's final --lr multiplier")
     p.add_argument("--channels-last", action="store_true", help="model and batches in channels_last format")
+    p.add_argument("--freeze-bn", action="store_true",
+                   help="BatchNorm layers normalise with their running statistics in training too (their affine "
+                        "parameters still train): a checkpoint rebuilt by training.onnx_import then trains from "
+                        "exactly the exported function")
     p.add_argument("--cpu-bf16", choices=CPU_BF16_MODES, default="off",
                    help="auto: bfloat16 autocast where the CPU reports AMX or AVX512-BF16 (float32 elsewhere)")
     p.add_argument("--fold-symmetry", action="store_true",

@@ -41,7 +41,7 @@ from training.distributed import Distributed, setup_distributed, teardown_distri
 from training.encoder import Lite0Config, param_groups
 from training.engine import NUM_STAGES, Curriculum, LoopSettings, StageBudget, TrainingRun
 from training.losses import LossConfig
-from training.model import ModelConfig, build_model, config_from_dict
+from training.model import ModelConfig, build_model, config_from_dict, freeze_bn_statistics
 from training.presets import PRESETS, get_preset
 from training.recipe import (
     add_logging_flags,
@@ -281,6 +281,8 @@ def build_run(args: argparse.Namespace, ddp: Distributed, device: torch.device) 
         torch.backends.cudnn.benchmark = True  # fixed input size: let cuDNN pick the fastest kernels
     torch.manual_seed(args.seed)
     bare = build_model(config).to(device)
+    if args.freeze_bn:
+        freeze_bn_statistics(bare)
     if args.channels_last:
         bare = bare.to(memory_format=torch.channels_last)
     model = wrap_model(bare, ddp, device)

@@ -30,7 +30,7 @@ from starmap_ros.core.symmetry import Symmetry, paired_errors
 from training.checkpoint import load_checkpoint
 from training.distributed import Distributed, wrap_model
 from training.engine import NUM_STAGES, StageBudget, TrainingRun
-from training.model import config_from_dict
+from training.model import config_from_dict, freeze_bn_statistics
 from training.recipe import add_logging_flags, add_process_flags, add_recipe_flags, check_recipe, make_optimizer
 from training.step import Precision, Progress, check_finite, to_device
 from training.train import build_loaders, execute, prepare_run_dir, train_config
@@ -238,6 +238,8 @@ def build_run(args: argparse.Namespace, ddp: Distributed, device: torch.device) 
         torch.backends.cudnn.benchmark = True  # fixed input size, as training.train
     torch.manual_seed(args.seed)
     bare = ViewpointClassifier(config).to(device)
+    if args.freeze_bn:
+        freeze_bn_statistics(bare)
     if args.channels_last:
         bare = bare.to(memory_format=torch.channels_last)
     optimizer = make_optimizer(args, classifier_param_groups(bare, args.lr, args.encoder_lr_scale))

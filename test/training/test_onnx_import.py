@@ -13,6 +13,7 @@ from training.checkpoint import load_checkpoint, make_checkpoint
 from training.encoder import Lite0Config, Lite0StarMap
 from training.export import export_config, export_onnx, set_metadata, spec_for_checkpoint
 from training.hourglass import HourglassConfig, StackedHourglass
+from training.model import freeze_bn_statistics
 from training.onnx_import import import_model
 from training.onnx_import import main as import_main
 from training.presets import get_preset
@@ -130,3 +131,22 @@ def test_imported_checkpoint_starts_a_fine_tuning_run(tmp_path):
                 "--workers", "0", "--val-every", "0", "--val-samples", "4", "--no-progress", "--init-from", out,
                 "--start-stage", "3"])
     assert load_checkpoint(os.path.join(run, "last.pt"))["progress"]["step"] == 2
+
+
+def test_frozen_bn_statistics_make_train_mode_the_exported_function(tmp_path):
+    """--freeze-bn: a rebuilt network trains from exactly the file's function (train mode == eval mode), and its
+    BN statistics do not move under a training forward pass; the affine parameters still get gradients."""
+    torch.manual_seed(0)
+    path = str(tmp_path / "m.onnx")
+    _export(_trained_like(Lite0StarMap(LITE0), 4), path)
+    rebuilt, _ = import_model(path, _images())
+    assert freeze_bn_statistics(rebuilt) > 0
+    x = _images(4, seed=9)
+    with torch.no_grad():
+        expected = rebuilt.eval()(x)[-1]
+    bn = next(m for m in rebuilt.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    before = bn.running_mean.clone()
+    out = rebuilt.train()(x)[-1]
+    assert torch.allclose(out, expected, atol=1e-6) and torch.equal(bn.running_mean, before)
+    out.sum().backward()
+    assert bn.weight.grad is not None and float(bn.weight.grad.abs().sum()) > 0
