@@ -94,7 +94,7 @@ CAMPAIGN4_MINUTES ?= 90
 CAMPAIGN5_RUN ?= runs/lite0_d4
 CAMPAIGN5_MINUTES ?= 80
 CAMPAIGN6_RUN ?= runs/lite0_d5
-CAMPAIGN6_MINUTES ?= 85
+CAMPAIGN6_MINUTES ?= 80
 # alone, campaign-continue repeats the last link; give all three to add a new one
 CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
 CONTINUE_TO ?= $(CAMPAIGN5_RUN)

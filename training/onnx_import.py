@@ -7,14 +7,19 @@ takes. Checkpoints are never committed, so this is how a fresh machine continues
 fine-tunes the shipped model on their own data) from the one artefact that ships.
 
 The exporter (TorchScript, eval mode) folds each BatchNorm that follows a convolution into it: the file holds
-the folded weight W' and bias b' per output channel, not the convolution and the BN's (gamma, beta, mean, var)
-apart. Those cannot be told apart from W' alone, so the BN is re-parameterised instead: on ``--data`` images
-the convolution gets W' / s (no bias), s the per-channel standard deviation of W'x, and the BN the running
-statistics (mu / s, 1) of that output, gamma = s sqrt(1 + eps) and beta = mu + b'. In eval mode that is exactly
-W'x + b' (the exported function; checked against ONNX Runtime). In train mode the BN normalises by the batch, as
-the original did, so fine-tuning starts near where the exported model is; near, not at: the scale of the
-original's BN input is lost in the fold, so its eps weighs a little differently (unit variance makes it
-negligible). BNs the exporter kept (after transposed convolutions) and every other tensor are copied by name.
+the folded weight W' = (gamma / sigma) W and bias b' per output channel, not the convolution and the BN's
+(gamma, beta, mean, var) apart. The function fixes everything but one scale per channel, so the BN is
+re-parameterised: the convolution gets W' / s (no bias) and the BN the running statistics (mu, var) of that
+output on ``--data`` images, gamma = s sqrt(var + eps) and beta = s mu + b'. In eval mode that is exactly
+W'x + b' (the exported function; checked against ONNX Runtime) for any s. Training is not indifferent to s:
+Adam / RMSprop steps are per-parameter, and BN's eps weighs by the input's scale. So s restores the original
+scale where a reference knows it: for a Lite0 network trained from the wheel's ImageNet encoder, s =
+||W'_c|| / ||W_pretrained,c|| (the campaign's encoder keeps its pretrained weight norms: the rebuilt gammas of
+the shipped model come out at 0.92-1.04 x the pretrained ones, 10th-90th percentile over the BNs of their
+median ratio: the importer prints it); elsewhere (the decoder's
+lateral convolutions, other networks) s makes the output unit-variance. Fine-tuning then starts near where the
+original's would, not exactly there (``--freeze-bn`` starts exactly there; docs/ablation.md compares).
+BNs the exporter kept (after transposed convolutions) and every other tensor are copied by name.
 The run's record (``config.json``, ``summary.json``, logs) is not in the file: the model card reads it from the
 chain's committed record (``training.run_record``).
 """
@@ -163,9 +168,27 @@ def load_folded(order: list[FoldedConv], folded: list[tuple[np.ndarray, np.ndarr
     return with_bn
 
 
-def calibrate_bn(model: nn.Module, entries: list[FoldedConv], images: torch.Tensor) -> None:
-    """Set each re-parameterised BN's running statistics to those of its input on ``images`` (N, 3, S, S), and
-    gamma, beta so the eval-mode output is unchanged (see the module docstring)."""
+def channel_scales(entry: FoldedConv, var: torch.Tensor, reference: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Per-channel divisor s of W' (float64, (C,)): with a reference weight of the same name and shape (the
+    pretrained encoder's), ||W'_c|| / ||W_ref_c||, so the convolution keeps the reference's weight scale and
+    its output about the original BN's input scale (W' = gamma / sigma W); else, or for a zero norm, the output's
+    standard deviation ``sqrt(var)`` (unit variance)."""
+    unit = torch.where(var > 1e-12, torch.sqrt(var), torch.ones_like(var))
+    ref = reference.get(entry.name + ".weight")
+    weight = entry.conv.weight.detach().double()
+    if ref is None or tuple(ref.shape) != tuple(weight.shape):
+        return unit
+    folded_norm = weight.flatten(1).norm(dim=1)
+    ref_norm = ref.double().flatten(1).norm(dim=1)
+    ok = (ref_norm > 1e-12) & (folded_norm > 1e-12)
+    return torch.where(ok, folded_norm / torch.where(ok, ref_norm, torch.ones_like(ref_norm)), unit)
+
+
+def calibrate_bn(model: nn.Module, entries: list[FoldedConv], images: torch.Tensor,
+                 reference: dict[str, torch.Tensor] | None = None) -> None:
+    """Rescale each folded convolution (``channel_scales``), set its BN's running statistics to those of the
+    rescaled output on ``images`` (N, 3, S, S), and gamma, beta so the eval-mode output is unchanged (see the
+    module docstring). ``reference``: state-dict name -> weight whose per-channel norms to restore."""
     sums: dict[nn.BatchNorm2d, list[torch.Tensor]] = {}
 
     def on_bn(module, inputs):
@@ -184,8 +207,7 @@ def calibrate_bn(model: nn.Module, entries: list[FoldedConv], images: torch.Tens
         for entry in entries:
             bn = entry.bn
             mean, var = sums[bn]
-            # unit-variance convolution output, so eps weighs on the BN as little as it can (see the docstring)
-            scale = torch.where(var > 1e-12, torch.sqrt(var), torch.ones_like(var))
+            scale = channel_scales(entry, var, reference or {})
             shape = (-1,) + (1,) * (entry.conv.weight.ndim - 1)
             entry.conv.weight.div_(scale.view(shape).to(entry.conv.weight.dtype))
             mean, var, shift = mean / scale, var / scale**2, bn.bias.double().clone()
@@ -193,6 +215,25 @@ def calibrate_bn(model: nn.Module, entries: list[FoldedConv], images: torch.Tens
             bn.running_var.copy_(var.to(bn.running_var.dtype))
             bn.weight.copy_((scale * torch.sqrt(var + bn.eps)).to(bn.weight.dtype))
             bn.bias.copy_((mean * scale + shift).to(bn.bias.dtype))
+
+
+def reference_weights(model: nn.Module, pretrained: bool) -> dict[str, torch.Tensor]:
+    """Weights whose scale the rebuilt convolutions take: the wheel's pretrained encoder for a Lite0 network
+    trained from it (``pretrained``; its state-dict names), none for other networks."""
+    from training.encoder import Lite0StarMap, pretrained_state_dict
+
+    if not pretrained or not isinstance(model, Lite0StarMap):
+        return {}
+    return {"encoder." + k: v for k, v in pretrained_state_dict().items()}
+
+
+def gamma_ratios(model: nn.Module, reference: dict[str, torch.Tensor]) -> list[float] | None:
+    """10th, 50th and 90th percentile over the BNs that have a reference of the median |gamma| / |gamma_ref|
+    (how near the rebuilt BN affines are to the reference's scale); None without a reference."""
+    state = model.state_dict()
+    medians = [float(np.median((state[k].abs() / v.abs().clamp_min(1e-6)).numpy()))
+               for k, v in reference.items() if k.endswith(".weight") and v.ndim == 1 and k in state]
+    return [float(round(q, 3)) for q in np.percentile(medians, [10, 50, 90])] if medians else None
 
 
 def parity_with_file(model: nn.Module, path: str, images: torch.Tensor) -> float:
@@ -218,17 +259,19 @@ def import_model(path: str, images: torch.Tensor) -> tuple[nn.Module, dict[str, 
     # pretrained encoder weights would only be overwritten: skip reading them
     model = build_model(replace(model_config, pretrained=False) if hasattr(model_config, "pretrained")
                         else model_config)
+    reference = reference_weights(model, bool(getattr(model_config, "pretrained", False)))
     size = model_config.input_size
     if images.ndim != 4 or tuple(images.shape[1:]) != (3, size, size) or images.shape[0] < 2:
         raise ValueError(f"calibration images of shape {tuple(images.shape)}: need (N >= 2, 3, {size}, {size})")
     order = conv_order(model, images[:2])
     named = load_named(model, proto)
     with_bn = load_folded(order, _folded_conv_weights(proto, named), named)
-    calibrate_bn(model, with_bn, images)
+    calibrate_bn(model, with_bn, images, reference)
     worst = parity_with_file(model, path, images[: min(len(images), 8)])
     if worst > PARITY_TOLERANCE:
         raise ValueError(f"--model {path}: the rebuilt network differs from the file by {worst:.3g} "
                          f"(> {PARITY_TOLERANCE}); it was not exported from this network")
+    config = {**config, "gamma_ratios": gamma_ratios(model, reference)}
     return model.eval(), config
 
 
@@ -256,7 +299,7 @@ def write_import(model: nn.Module, config: dict[str, Any], model_path: str, out:
     save_checkpoint(out, checkpoint)
     train = config.get("train_config", {})
     return {"out": out, "model": model_path, "step": config.get("progress", {}).get("step"),
-            "trained_command": train.get("command")}
+            "gamma_ratio_p10_p50_p90": config.get("gamma_ratios"), "trained_command": train.get("command")}
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -150,3 +150,23 @@ def test_frozen_bn_statistics_make_train_mode_the_exported_function(tmp_path):
     assert torch.allclose(out, expected, atol=1e-6) and torch.equal(bn.running_mean, before)
     out.sum().backward()
     assert bn.weight.grad is not None and float(bn.weight.grad.abs().sum()) > 0
+
+
+def test_a_reference_weight_restores_each_channels_scale():
+    """W' = (gamma / sigma) W per output channel: with W's norms known (the pretrained encoder's), the divisor
+    is that factor, so the rebuilt convolution is W again (up to sign); without one, the output's std."""
+    from training.onnx_import import FoldedConv, channel_scales
+
+    torch.manual_seed(0)
+    original = torch.randn(6, 3, 3, 3)
+    factor = torch.tensor([0.5, 2.0, -1.5, 3.0, 0.1, 1.0])
+    conv = torch.nn.Conv2d(3, 6, 3, bias=False)
+    with torch.no_grad():
+        conv.weight.copy_(original * factor.view(-1, 1, 1, 1))
+    entry = FoldedConv("layer", conv, torch.nn.BatchNorm2d(6))
+    var = torch.full((6,), 4.0, dtype=torch.float64)
+    scales = channel_scales(entry, var, {"layer.weight": original})
+    assert torch.allclose(scales, factor.abs().double(), atol=1e-6)
+    assert torch.allclose(channel_scales(entry, var, {}), torch.full((6,), 2.0, dtype=torch.float64))
+    assert torch.allclose(channel_scales(entry, var, {"layer.weight": original[:, :2]}), torch.full((6,), 2.0,
+                                                                                                    dtype=torch.float64))
