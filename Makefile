@@ -85,8 +85,9 @@ campaign-finetune: campaign-data-dense
 ## make train has just made them) for CONTINUE_MINUTES from CONTINUE_FROM's weights into CONTINUE_TO.
 ## campaign-finetune2 (the third run), campaign-finetune3 (the fourth) and campaign-finetune4 (the fifth, the shipped
 ## model) are its uses in the chain: validation still rose at each run's learning-rate drop, so the recipe had not
-## converged in one sitting. campaign-finetune5 is the next link (not yet run to the end: the sixth run's machine was
-## shut down, checkpoints and all); on a machine without the fifth run's checkpoint, make campaign-import first.
+## converged in one sitting. campaign-finetune5 is a sixth link: run once from the imported fifth run (make
+## campaign-import; 2026-12-22, docs/ablation.md "Continuing the chain on a fresh machine") it moved no held-out
+## split beyond its noise (test 0.738 -> 0.741, real meshes 0.600 -> 0.579), so it was not shipped.
 CAMPAIGN3_RUN ?= runs/lite0_d2
 CAMPAIGN3_MINUTES ?= 100
 CAMPAIGN4_RUN ?= runs/lite0_d3
