@@ -66,6 +66,16 @@ def exported_config(proto: onnx.ModelProto, path: str) -> dict[str, Any]:
     return config
 
 
+def _forward_with_hooks(model: nn.Module, images: torch.Tensor, handles: list) -> None:
+    """One eval-mode forward pass of ``images`` with the hooks of ``handles`` attached; removes them after."""
+    try:
+        with torch.no_grad():
+            model.eval()(images)
+    finally:
+        for handle in handles:
+            handle.remove()
+
+
 def conv_order(model: nn.Module, example: torch.Tensor) -> list[FoldedConv]:
     """The ``nn.Conv2d`` modules of ``model`` in the order a forward pass runs them, each with the BatchNorm
     that takes its output directly (the pairs the exporter folds)."""
@@ -90,12 +100,7 @@ def conv_order(model: nn.Module, example: torch.Tensor) -> list[FoldedConv]:
             handles.append(module.register_forward_pre_hook(on_bn))
         elif isinstance(module, nn.Conv2d):
             handles.append(module.register_forward_hook(on_conv))
-    try:
-        with torch.no_grad():
-            model.eval()(example)
-    finally:
-        for handle in handles:
-            handle.remove()
+    _forward_with_hooks(model, example, handles)
     return order
 
 
@@ -196,13 +201,7 @@ def calibrate_bn(model: nn.Module, entries: list[FoldedConv], images: torch.Tens
         dims = (0, 2, 3)
         sums[module] = [x.mean(dims), x.var(dims, unbiased=False)]
 
-    handles = [e.bn.register_forward_pre_hook(on_bn) for e in entries]
-    try:
-        with torch.no_grad():
-            model.eval()(images)
-    finally:
-        for handle in handles:
-            handle.remove()
+    _forward_with_hooks(model, images, [e.bn.register_forward_pre_hook(on_bn) for e in entries])
     with torch.no_grad():
         for entry in entries:
             bn = entry.bn
