@@ -101,10 +101,13 @@ CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
 CONTINUE_TO ?= $(CAMPAIGN5_RUN)
 CONTINUE_MINUTES ?= $(CAMPAIGN5_MINUTES)
 .PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4 campaign-finetune5
+## CONTINUE_EXTRA: more training.train flags for the link (the later ones win), e.g. --preset lite0_192 to
+## fine-tune at a 192 px crop from a lite0_128 run.
+CONTINUE_EXTRA ?=
 campaign-continue: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
 	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CONTINUE_TO) $(CAMPAIGN2_FLAGS) \
-		--init-from $(CONTINUE_FROM)/last.pt --time-budget-minutes $(CONTINUE_MINUTES) --seed 0
+		--init-from $(CONTINUE_FROM)/last.pt --time-budget-minutes $(CONTINUE_MINUTES) --seed 0 $(CONTINUE_EXTRA)
 campaign-finetune2:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN2_RUN) CONTINUE_TO=$(CAMPAIGN3_RUN) CONTINUE_MINUTES=$(CAMPAIGN3_MINUTES)
 campaign-finetune3:
@@ -261,22 +264,24 @@ eval-wide: venv
 ## (seeds 11, 12 and 13, never the training seed 0): the val splits fit (logistic, then isotonic + covariance, on
 ## all of them), the novel objects of seed 13 fit the unseen-category offset, test and novel (seed 11) measure;
 ## figures per split in reports/confidence/ and in each JSON's info.metrics.
-.PHONY: confidence filter-eval
+.PHONY: confidence confidence-data confidence-ablation filter-eval
 CONF_DATA := data/confidence
 CONF_FIT := data/confidence_fit
 CONF_FIT_NOVEL := data/confidence_fit_novel
-confidence: venv
+CONF_SPLITS := --data $(CONF_FIT) $(CONF_FIT_NOVEL) $(CONF_DATA) --split val test novel --fit-splits val \
+	--fit-data $(CONF_FIT_NOVEL) --calib-fraction 0 --seed 0
+confidence-data: venv
 	$(PY) -m training.synthetic.generate --out $(CONF_DATA) --train 0 --val 600 --test 600 --novel 400 \
 		--size 256 --seed 11 --workers 2
 	$(PY) -m training.synthetic.generate --out $(CONF_FIT) --train 0 --val 2400 --test 0 --novel 0 \
 		--size 256 --seed 12 --workers 2
 	$(PY) -m training.synthetic.generate --out $(CONF_FIT_NOVEL) --train 0 --val 0 --test 0 --novel 400 \
 		--size 256 --seed 13 --workers 2
+confidence: confidence-data
 	mkdir -p reports/confidence
 	for m in starmap_default starmap_default_int8; do \
-		$(PY) -m training.confidence_data --model starmap_ros/models/$$m.onnx \
-			--data $(CONF_FIT) $(CONF_FIT_NOVEL) $(CONF_DATA) --split val test novel --fit-splits val \
-			--fit-data $(CONF_FIT_NOVEL) --calib-fraction 0 --seed 0 --out $(CONF_DATA)/$$m.npz && \
+		$(PY) -m training.confidence_data --model starmap_ros/models/$$m.onnx $(CONF_SPLITS) \
+			--out $(CONF_DATA)/$$m.npz && \
 		$(PY) -m training.calibrate --features $(CONF_DATA)/$$m.npz --out starmap_ros/models/$$m.confidence.json \
 			--plot reports/confidence/$$m.png > reports/confidence/$$m.json || exit 1; \
 	done
@@ -284,6 +289,13 @@ confidence: venv
 	$(PY) -m training.model_card --update-confidence starmap_ros/models/MODEL_CARD.md \
 		--confidence-report reports/confidence/starmap_default.json \
 		--confidence-report reports/confidence/starmap_default_int8.json
+
+## make confidence-ablation: candidate confidence features (leave-one-out jackknife of the fit, its first-order
+## rotation sigma, the flip test's disagreement) added to the shipped ones on make confidence's objects and fit;
+## AUROC / ECE per split in reports/confidence_ablation.md (docs/ablation.md). About 4 min on 2 cores.
+confidence-ablation: confidence-data
+	$(PY) -m training.confidence_ablation --model starmap_ros/models/starmap_default.onnx $(CONF_SPLITS) \
+		--out $(CONF_DATA)/ablation.npz --report reports/confidence_ablation.md
 
 ## make filter-eval: the temporal filter (temporal_filter none vs so3) on rendered orbit and turn sequences;
 ## MedErr, Acc@pi/6 and frame-to-frame jitter in reports/filter/filter.md and filter.json. Seeds 10-15: the gain

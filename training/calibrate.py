@@ -246,8 +246,10 @@ class CalibrationData:
                                pick(self.plain_errors), pick(self.category))
 
 
-def load_calibration_data(path) -> CalibrationData:
-    """Read and check the .npz (see the module docstring); raises ValueError naming what is wrong."""
+def load_calibration_data(path, expected_features=FEATURE_NAMES) -> CalibrationData:
+    """Read and check the .npz (see the module docstring); raises ValueError naming what is wrong.
+    expected_features: the feature names the file must hold (None: any, e.g. candidate features appended by
+    ``training.confidence_ablation``)."""
     with np.load(path, allow_pickle=False) as npz:
         missing = [k for k in ("features", "errors", "split", "feature_names") if k not in npz]
         if missing:
@@ -259,8 +261,8 @@ def load_calibration_data(path) -> CalibrationData:
     if features.shape != (n, len(names)) or len(arrays["split"]) != n:
         raise ValueError(f"{path}: features {features.shape} must be (N, F) with N = {n} errors and splits and "
                          f"F = {len(names)} feature names")
-    if names != FEATURE_NAMES:
-        raise ValueError(f"{path}: feature names {list(names)} differ from this code's {list(FEATURE_NAMES)}")
+    if expected_features is not None and names != tuple(expected_features):
+        raise ValueError(f"{path}: feature names {list(names)} differ from this code's {list(expected_features)}")
     vectors = arrays.get("error_vectors")
     if vectors is not None and np.shape(vectors) != (n, 3):
         raise ValueError(f"{path}: error_vectors must be (N, 3) = ({n}, 3) rad, got {np.shape(vectors)}")

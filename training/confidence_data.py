@@ -70,19 +70,32 @@ def object_row(result: ObjectResult | None, record: SampleRecord, error_kind: st
 
 
 def records_rows(runner, records: list[SampleRecord], root: str, templates, config: EvalConfig,
-                 error_kind: str = "symmetry") -> list[tuple]:
-    """``object_row`` of every record, ``config.batch_size`` crops per model call (the evaluation's loop)."""
+                 error_kind: str = "symmetry", extras=None, extra_names: tuple[str, ...] = ()) -> list[tuple]:
+    """``object_row`` of every record, ``config.batch_size`` crops per model call (the evaluation's loop).
+
+    extras: None, or ``extras(pipeline, batch, cropped, decoded, config) -> list of (E,)`` called once per model
+    call with the crops (M, 3, S, S), the M prepared records that have a crop, their decoded results and the
+    config; each row's features get its record's E = len(extra_names) values appended (NaN for a record without
+    a crop). For candidate features (``training.confidence_ablation``); the shipped confidence uses none."""
     pipeline = evaluation_pipeline(runner, templates, config)
     rows = []
     for begin in range(0, len(records), config.batch_size):
         prepared = [prepare_record(pipeline, r, root, config) for r in records[begin : begin + config.batch_size]]
         cropped = [p for p in prepared if p.has_crop]
         results: dict[int, ObjectResult] = {}
+        appended: dict[int, np.ndarray] = {}
         if cropped:
-            outputs = np.asarray(pipeline.runner.run(np.concatenate([p.crops.batch for p in cropped])))
-            decoded = decode_variants(pipeline, outputs, cropped, config)[PREDICTED_KEY]
+            batch = np.concatenate([p.crops.batch for p in cropped])
+            decoded = decode_variants(pipeline, np.asarray(pipeline.runner.run(batch)), cropped, config)[PREDICTED_KEY]
             results = {id(p): r for p, r in zip(cropped, decoded)}
-        rows += [object_row(results.get(id(p)), p.record, error_kind) for p in prepared]
+            if extras is not None:
+                appended = {id(p): np.asarray(v, np.float64) for p, v in
+                            zip(cropped, extras(pipeline, batch, cropped, decoded, config))}
+        for p in prepared:
+            row = object_row(results.get(id(p)), p.record, error_kind)
+            if extras is not None:
+                row = (np.concatenate([row[0], appended.get(id(p), np.full(len(extra_names), np.nan))]), *row[1:])
+            rows.append(row)
     return rows
 
 
@@ -100,8 +113,9 @@ def assign_roles(groups: np.ndarray, fit_splits, calib_fraction: float, seed: in
 
 
 def collect(runner, data_dirs, splits, templates_for, config: EvalConfig, max_objects: int | None = None,
-            error_kind: str = "symmetry") -> dict:
-    """The .npz arrays (without roles) of every ``split`` of every data folder (missing split files skipped)."""
+            error_kind: str = "symmetry", extras=None, extra_names: tuple[str, ...] = ()) -> dict:
+    """The .npz arrays (without roles) of every ``split`` of every data folder (missing split files skipped);
+    ``extras`` (``records_rows``) appends the features ``extra_names`` after ``FEATURE_NAMES``."""
     rows, groups, categories, sources, undeclared = [], [], [], [], 0
     for data in data_dirs:
         for split in splits:
@@ -111,7 +125,8 @@ def collect(runner, data_dirs, splits, templates_for, config: EvalConfig, max_ob
                 continue
             records = read_records(path)[:max_objects]
             undeclared += sum("view_symmetry" not in r.extra for r in records)
-            rows += records_rows(runner, records, data, templates_for(data), config, error_kind)
+            rows += records_rows(runner, records, data, templates_for(data), config, error_kind, extras,
+                                 extra_names)
             groups += [split] * len(records)
             categories += [r.category for r in records]
             sources += [str(data)] * len(records)
@@ -125,7 +140,7 @@ def collect(runner, data_dirs, splits, templates_for, config: EvalConfig, max_ob
             "plain_errors": np.array([r[4] for r in rows]), "sym_errors": np.array([r[5] for r in rows]),
             "error_kind": np.array(error_kind),
             "group": np.array(groups), "category": np.array(categories), "source": np.array(sources),
-            "feature_names": np.array(FEATURE_NAMES)}
+            "feature_names": np.array(FEATURE_NAMES + tuple(extra_names))}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -154,15 +169,18 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv=None) -> int:
+def arrays_from_args(args: argparse.Namespace, extras=None, extra_names: tuple[str, ...] = ()) -> dict:
+    """The .npz arrays, roles included, of ``build_parser``'s arguments; ``extras`` / ``extra_names`` as for
+    ``collect``. Raises ValueError naming a bad argument or missing data."""
     from starmap_ros.runtime.session import StarMapSession
     from training.evaluate import PredictorRunner, resolve_templates
     from training.train import target_sigma
 
-    args = build_parser().parse_args(argv)
     if not 0.0 <= args.calib_fraction < 1.0:
-        print("confidence_data: --calib-fraction must be in [0, 1) (the train role needs objects)", file=sys.stderr)
-        return 2
+        raise ValueError("--calib-fraction must be in [0, 1) (the train role needs objects)")
+    unknown = [d for d in args.fit_data if d not in args.data]
+    if unknown:
+        raise ValueError(f"--fit-data {unknown} must also be given in --data")
     session = StarMapSession(args.model, threads=args.threads)
     runner = PredictorRunner(session.spec, session.run)
     trained_sigma = session.spec.config().get("train_config", {}).get("sigma")
@@ -172,17 +190,20 @@ def main(argv=None) -> int:
     def templates_for(data: str):
         return resolve_templates(argparse.Namespace(templates=None, data=data), session.spec)[0]
 
+    arrays = collect(runner, args.data, args.split, templates_for, config, args.max_objects, args.error, extras,
+                     extra_names)
+    arrays["split"] = assign_roles(arrays["group"], args.fit_splits, args.calib_fraction, args.seed,
+                                   arrays["source"], args.fit_data)
+    return arrays
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
     try:
-        arrays = collect(runner, args.data, args.split, templates_for, config, args.max_objects, args.error)
+        arrays = arrays_from_args(args)
     except ValueError as error:
         print(f"confidence_data: {error}", file=sys.stderr)
         return 2
-    unknown = [d for d in args.fit_data if d not in args.data]
-    if unknown:
-        print(f"confidence_data: --fit-data {unknown} must also be given in --data", file=sys.stderr)
-        return 2
-    arrays["split"] = assign_roles(arrays["group"], args.fit_splits, args.calib_fraction, args.seed,
-                                   arrays["source"], args.fit_data)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(args.out, **arrays)
     estimated = np.isfinite(arrays["errors"])

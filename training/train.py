@@ -21,6 +21,7 @@ curriculum's stage changes and the checkpoint cadence are ``training.engine``'s.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import shlex
@@ -217,15 +218,26 @@ def build_loaders(args, config: ModelConfig, ddp: Distributed) -> tuple[DataLoad
 
 
 def load_weights(model: torch.nn.Module, path: str, flag: str, config: ModelConfig, preset: str) -> dict[str, Any]:
-    """Load ``path`` (given as ``flag``) into ``model`` after checking it was trained with this preset."""
+    """Load ``path`` (given as ``flag``) into ``model`` after checking it was trained with this preset. With
+    ``--init-from`` a checkpoint of the same network at another crop size (input_size / output_size only) loads
+    too: the networks are fully convolutional, so fine-tuning at a larger crop starts from its weights."""
     checkpoint = load_checkpoint(path)
-    if config_from_dict(checkpoint["model_config"]) != config:
+    trained = config_from_dict(checkpoint["model_config"])
+    if trained != config and not (flag == "--init-from" and same_but_size(trained, config)):
         raise ValueError(
             f"{flag} {path}: its model config {checkpoint['model_config']} is not preset "
             f"{preset!r}; pass the preset it was trained with"
         )
+    if trained != config:
+        print(f"{flag} {path}: trained at {trained.input_size} px, fine-tuning at {config.input_size} px "
+              f"(preset {preset!r})", file=sys.stderr)
     model.load_state_dict(checkpoint["model"])
     return checkpoint
+
+
+def same_but_size(a: ModelConfig, b: ModelConfig) -> bool:
+    """Whether two model configs differ at most in ``input_size`` and ``output_size``."""
+    return type(a) is type(b) and dataclasses.replace(a, input_size=b.input_size, output_size=b.output_size) == b
 
 
 def starting_point(args, model, optimizer, config: ModelConfig) -> tuple[Progress, dict[str, Any]]:
