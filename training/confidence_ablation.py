@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from starmap_ros.core.confidence import FEATURE_NAMES
-from starmap_ros.core.confidence_features import view_points_from_image
+from starmap_ros.core.confidence_features import object_fit_points
 from starmap_ros.core.geometry import rotation_error, similarity_transform
 from starmap_ros.runtime.flip_test import mirror_output
 from training.calibrate import CalibrationData, evaluate_model, fit_confidence_model, load_calibration_data
@@ -45,19 +45,6 @@ from training.confidence_data import PREDICTED_KEY, arrays_from_args, build_pars
 from training.eval_objects import decode_variants
 
 CANDIDATE_NAMES = ("jackknife_max_angle", "jackknife_mean_angle", "rotation_sigma", "flip_angle")
-
-
-def fit_points(result) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """(canonical points (N, 3), view-frame points (N, 3) crop-side units, weights (N,)) of the keypoints the
-    confidence features use, or None where the object has no estimate or fewer than 3 usable keypoints."""
-    if result is None or result.rotation_view is None or result.transform is None:
-        return None
-    scores = np.asarray(result.keypoint_scores, dtype=np.float64)
-    usable = np.isfinite(scores) & (scores > 0)
-    if int(usable.sum()) < 3:
-        return None
-    points = view_points_from_image(result.keypoints_xy, result.depth, result.transform)[usable]
-    return np.asarray(result.canview, dtype=np.float64)[usable], points, scores[usable]
 
 
 def jackknife_angles(canview, points_view, weights) -> tuple[float, float]:
@@ -98,9 +85,10 @@ def rotation_sigma(canview, points_view, weights) -> float:
 def geometric_candidates(result) -> np.ndarray:
     """(3,): jackknife_max_angle, jackknife_mean_angle, rotation_sigma of one ``ObjectResult`` (NaN without an
     estimate)."""
-    points = fit_points(result)
-    if points is None:
+    fit = None if result is None else object_fit_points(result)
+    if fit is None:
         return np.full(3, np.nan)
+    points = tuple(np.asarray(a, dtype=np.float64) for a in fit[:3])
     try:
         return np.array([*jackknife_angles(*points), rotation_sigma(*points)])
     except ValueError:

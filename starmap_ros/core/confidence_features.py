@@ -192,19 +192,30 @@ def view_points_from_image(keypoints_xy, depth, transform) -> np.ndarray:
                             np.asarray(depth, dtype=np.float64).reshape(-1)])
 
 
-def object_confidence_features(obj) -> np.ndarray | None:
-    """Features of a ``runtime.pipeline.ObjectResult`` (read by attribute; its ``template_points``, if it has
-    them, give the template features), or None without an estimate."""
+def object_fit_points(obj) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """(canview (K, 3) canonical units, view-frame points (K, 3) crop-side units, peak scores (K,), usable (N,)
+    bool) of the K keypoints of a ``runtime.pipeline.ObjectResult`` (read by attribute) that have a finite,
+    positive score: the points its depth solution was fitted to. None without an estimate or with fewer than 3."""
     if obj.rotation_view is None or obj.residual is None or obj.scale is None or obj.transform is None:
         return None
-    usable = np.isfinite(obj.keypoint_scores) & (np.asarray(obj.keypoint_scores) > 0)
+    scores = np.asarray(obj.keypoint_scores)
+    usable = np.isfinite(scores) & (scores > 0)
     if int(usable.sum()) < 3:
         return None
     points = view_points_from_image(obj.keypoints_xy, obj.depth, obj.transform)[usable]
+    return np.asarray(obj.canview)[usable], points, scores[usable], usable
+
+
+def object_confidence_features(obj) -> np.ndarray | None:
+    """Features of a ``runtime.pipeline.ObjectResult`` (read by attribute; its ``template_points``, if it has
+    them, give the template features), or None without an estimate."""
+    fit = object_fit_points(obj)
+    if fit is None:
+        return None
+    canview, points, scores, usable = fit
     template = getattr(obj, "template_points", None)
     try:
-        return confidence_features(np.asarray(obj.canview)[usable], points, np.asarray(obj.keypoint_scores)[usable],
-                                   obj.box, obj.rotation_view, obj.residual, obj.scale,
+        return confidence_features(canview, points, scores, obj.box, obj.rotation_view, obj.residual, obj.scale,
                                    None if template is None else np.asarray(template)[usable])
     except ValueError:
         return None  # degenerate or non-finite points: no confidence rather than a wrong one
