@@ -96,11 +96,21 @@ CAMPAIGN5_RUN ?= runs/lite0_d4
 CAMPAIGN5_MINUTES ?= 80
 CAMPAIGN6_RUN ?= runs/lite0_d5
 CAMPAIGN6_MINUTES ?= 80
+## campaign-finetune192 / campaign-finetune192b: the shipped chain's sixth and seventh runs, the recipe again at a
+## 192 px crop (preset lite0_192, 48 x 48 output; --init-from takes the 128 px weights, the networks being fully
+## convolutional): 80 min from the fifth run, then 80 min more from the sixth. On the machine that trained them the
+## sixth started from make campaign-import's checkpoint of the fifth (its own checkpoint had gone with its machine).
+CAMPAIGN192_FLAGS := --preset lite0_192
+CAMPAIGN7_RUN ?= runs/lite0_d5_192
+CAMPAIGN7_MINUTES ?= 80
+CAMPAIGN8_RUN ?= runs/lite0_d6b_192
+CAMPAIGN8_MINUTES ?= 80
 # alone, campaign-continue repeats the last link; give all three to add a new one
 CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
 CONTINUE_TO ?= $(CAMPAIGN5_RUN)
 CONTINUE_MINUTES ?= $(CAMPAIGN5_MINUTES)
-.PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4 campaign-finetune5
+.PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4 campaign-finetune5 \
+	campaign-finetune192 campaign-finetune192b
 ## CONTINUE_EXTRA: more training.train flags for the link (the later ones win), e.g. --preset lite0_192 to
 ## fine-tune at a 192 px crop from a lite0_128 run.
 CONTINUE_EXTRA ?=
@@ -116,16 +126,24 @@ campaign-finetune4:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN4_RUN) CONTINUE_TO=$(CAMPAIGN5_RUN) CONTINUE_MINUTES=$(CAMPAIGN5_MINUTES)
 campaign-finetune5:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN5_RUN) CONTINUE_TO=$(CAMPAIGN6_RUN) CONTINUE_MINUTES=$(CAMPAIGN6_MINUTES)
+campaign-finetune192:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN5_RUN) CONTINUE_TO=$(CAMPAIGN7_RUN) \
+		CONTINUE_MINUTES=$(CAMPAIGN7_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN192_FLAGS)"
+campaign-finetune192b:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN7_RUN) CONTINUE_TO=$(CAMPAIGN8_RUN) \
+		CONTINUE_MINUTES=$(CAMPAIGN8_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN192_FLAGS)"
 
-## make campaign-import: the shipped model's weights back as the fifth run's checkpoint ($(CAMPAIGN5_RUN)/last.pt,
-## with the config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of
+## make campaign-import: the shipped model's weights back as its run's checkpoint ($(RUN)/last.pt, with the
+## config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of
 ## campaign-data-dense (training.onnx_import): checkpoints never ship, so a fresh machine continues the chain from
-## here. IMPORT_OUT moves it elsewhere.
-IMPORT_OUT ?= $(CAMPAIGN5_RUN)
+## here. IMPORT_OUT moves it elsewhere, IMPORT_MODEL imports another file: the sixth run started from the fifth's
+## import, make previous-model campaign-import IMPORT_MODEL=$(PREV_MODEL) IMPORT_OUT=runs/lite0_d4.
+IMPORT_OUT ?= $(RUN)
+IMPORT_MODEL ?= $(MODEL)
 .PHONY: campaign-import
 campaign-import: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/val.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
-	$(PY) -m training.onnx_import --model $(MODEL) --data $(CAMPAIGN_DENSE_DATA) --samples 64 --out $(IMPORT_OUT)/last.pt
+	$(PY) -m training.onnx_import --model $(IMPORT_MODEL) --data $(CAMPAIGN_DENSE_DATA) --samples 64 --out $(IMPORT_OUT)/last.pt
 
 ## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
 ## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.
@@ -145,18 +163,23 @@ classifier-eval: venv
 		--split realmesh realmesh_novel --out reports/classifier_realmesh --latency-runs 0 --no-progress
 
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above,
-## a chain of five runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
-## then campaign-finetune3 from the third's and campaign-finetune4 from the fourth's.
+## a chain of seven runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
+## then campaign-finetune3 from the third's and campaign-finetune4 from the fourth's (128 px), then
+## campaign-finetune192 and campaign-finetune192b (192 px).
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
 ## real-mesh splits (make eval-realmesh's data) and FP32 with the flip test (node parameter flip_test) on test / novel,
 ## times them side by side with the previous shipped model
 ## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
 ## The confidence model is fitted afterwards by make confidence.
-DATA := $(CAMPAIGN_DATA)
-RUN ?= $(CAMPAIGN5_RUN)
+## DATA: the chain's data since its second run (INT8 calibration crops from its train split); its test and novel
+## splits are campaign-data's objects (the same seed), so the reference's reports compare on the same objects.
+DATA := $(CAMPAIGN_DENSE_DATA)
+RUN ?= $(CAMPAIGN8_RUN)
 # the runs of the shipped chain for the validation curves: $(RUN) and its --init-from ancestors, first run first
 CHAIN_RUNS = --chain $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
+# the shipped model's preset: the label of its rows in the accuracy/latency table
+SHIPPED_PRESET := lite0_192
 REF := bench/reference/starmap_cpu_small_v1
 data: campaign-data campaign-data-dense
 train: campaign-train
@@ -164,8 +187,23 @@ train: campaign-train
 	$(MAKE) campaign-finetune2
 	$(MAKE) campaign-finetune3
 	$(MAKE) campaign-finetune4
-.PHONY: model-reference
-model-reference: venv
+	$(MAKE) campaign-finetune192
+	$(MAKE) campaign-finetune192b
+## make model-reference: the reports of the models the table compares the new one with: the cpu_small reference
+## (bench/reference) and the previous shipped model (PREV_MODEL_COMMIT's starmap_default.onnx, the fifth run at
+## 128 px, taken from git history into reports/previous/: side by side with its successor on this machine).
+PREV_MODEL_COMMIT ?= 39688f5
+PREV_PRESET := lite0_128
+PREV_MODEL := reports/previous/starmap_$(PREV_PRESET).onnx
+.PHONY: model-reference previous-model
+previous-model:
+	@mkdir -p $(dir $(PREV_MODEL))
+	git show $(PREV_MODEL_COMMIT):starmap_ros/models/starmap_default.onnx > $(PREV_MODEL).tmp && mv $(PREV_MODEL).tmp $(PREV_MODEL)
+model-reference: venv previous-model
+	$(PY) -m training.evaluate --model $(PREV_MODEL) --data $(DATA) --split test novel --out reports/prev_fp32 \
+		--latency-runs 0 --no-progress
+	$(PY) -m training.evaluate --model $(PREV_MODEL) --data $(REALMESH_DATA) --split realmesh realmesh_novel \
+		--out reports/prev_realmesh --latency-runs 0 --no-progress
 	$(PY) -m training.evaluate --model $(REF).onnx --data $(DATA) --split test novel --out reports/ref_v1_fp32 \
 		--latency-runs 0 --no-progress
 	$(PY) -m training.evaluate --model $(REF)_int8.onnx --data $(DATA) --split test novel --out reports/ref_v1_int8 \
@@ -195,9 +233,10 @@ model-card: venv
 	$(PY) -m training.model_table --out reports/model_table --reference cpu_small_v1 \
 		--model cpu_small_v1=$(REF).onnx:reports/ref_v1_realmesh,reports/ref_v1_fp32 \
 		--model cpu_small_v1_int8=$(REF)_int8.onnx:reports/ref_v1_int8 \
-		--model lite0_128=$(MODEL):reports/model_realmesh,reports/model_fp32 \
-		--model lite0_128_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
-		--flip-model lite0_128_flip=$(MODEL):reports/model_fp32_flip \
+		--model $(PREV_PRESET)_run5=$(PREV_MODEL):reports/prev_realmesh,reports/prev_fp32 \
+		--model $(SHIPPED_PRESET)=$(MODEL):reports/model_realmesh,reports/model_fp32 \
+		--model $(SHIPPED_PRESET)_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
+		--flip-model $(SHIPPED_PRESET)_flip=$(MODEL):reports/model_fp32_flip \
 		--baseline classifier_lite0_128=$(CLASSIFIER_REPORTS)
 	$(PY) -m training.run_record $(CHAIN_RUNS)
 	$(PY) -m training.val_curve $(CHAIN_RUNS) --out docs/val_curves.png
@@ -205,28 +244,36 @@ model-card: venv
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
-		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of five runs \
-on 2 CPU cores (125 + 100 + 100 + 90 + 80 min). The second (dense targets, all heads from step 0, RMSprop, CanView \
-weight 10, the FlightGear meshes added) raised symmetry-aware test Acc@pi/6 from 0.594 to 0.658 and held-out real \
-meshes from 0.426 to 0.551; the third, fourth and fifth, the same recipe again from the previous run's weights, to \
-0.701, 0.732 then 0.738 (Acc@pi/18 0.156 -> 0.189 -> 0.217 -> 0.240, MedErr 21.8 -> 19.3 -> 17.4 -> 17.0 deg) and \
-0.562, 0.579 then 0.600, while novel categories stayed near 0.28 (0.281 -> 0.280 -> 0.267 -> 0.285): more of the \
-same data fits the seen categories better, by less each time, and does not transfer. Validation \
-(docs/val_curves.png; the later runs' validation set adds FlightGear views, so the first run's curve is not on their \
-scale) ended each fine-tuning run higher than the last (0.553, 0.570, 0.597, 0.643). More varied training \
-categories, or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of seven runs \
+on 2 CPU cores (125 + 100 + 100 + 90 + 80 min at a 128 px crop, then 80 + 80 min at 192 px). The second (dense \
+targets, all heads from step 0, RMSprop, CanView weight 10, the FlightGear meshes added) raised symmetry-aware test \
+Acc@pi/6 from 0.594 to 0.658 and held-out real meshes from 0.426 to 0.551; the third, fourth and fifth, the same \
+recipe again from the previous run's weights, to 0.701, 0.732 then 0.738 (Acc@pi/18 0.156 -> 0.189 -> 0.217 -> \
+0.240, MedErr 21.8 -> 19.3 -> 17.4 -> 17.0 deg) and 0.562, 0.579 then 0.600, while novel categories stayed near \
+0.28 (0.281 -> 0.280 -> 0.267 -> 0.285). The fifth was as precise on its own training images as on held-out \
+ones (MedErr 17.1 against 17.0 deg: it underfits; a 128 px sixth link moved no split beyond its noise), so the sixth and seventh runs are the same \
+recipe at a 192 px crop (a 48 x 48 peak grid; --init-from carries the weights across crop sizes): test 0.764 then \
+0.757 (Acc@pi/18 0.255 -> 0.262, MedErr 17.4 -> 15.9 deg), real meshes 0.592 then 0.626, novel 0.299 then 0.311 \
+(docs/ablation.md, 'The 192 px chain ships', with paired standard errors). Validation (docs/val_curves.png; the \
+later runs' validation set adds FlightGear views, so the first run's curve is not on their scale) ended the \
+fine-tuning runs at 0.553, 0.570, 0.597, 0.643, 0.637 and 0.637 (plain). On the machine that trained them the \
+sixth run started from make campaign-import's checkpoint of the fifth (BatchNorms re-parameterised from the \
+shipped ONNX file; docs/ablation.md, 'Continuing the chain on a fresh machine'). More varied training categories, \
+or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
 		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
-data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), still beats \
-this model on the procedural splits with less training (test symmetry-aware Acc@pi/6 0.745 against 0.738, \
-Acc@pi/18 0.526 against 0.240, novel 0.459 against 0.285) and is 5.4 points behind it on held-out real meshes \
-(0.546 against 0.600; the classifier's data had no FlightGear meshes, this model's later runs had). StarMap's \
-orientation comes from peaks on a 32 x 32 grid with canview and depth read at them and a similarity fit, each a \
-source of error at this budget, while the classifier regresses the angles from the pretrained global features. The \
-synthetic categories share one canonical frame (front -y, up z), which also lets it transfer to novel categories \
-here. The node keeps StarMap (keypoints, a category-agnostic 3D interface); the classifier is training-only." \
-		--limitation "The flip test (node parameter flip_test, the row lite0_128_flip) leaves test Acc@pi/6 where it \
-is (0.736 against 0.738) while it lowers MedErr (17.0 -> 16.2 deg) and adds 2.4 points of test Acc@pi/18 and 2.6 of \
-novel Acc@pi/6, for about twice the model time; it stays off by default, and the confidence file was fitted \
+data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), is now \
+behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.757) and on held-out real meshes (0.546 against \
+0.626; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
+and on novel categories with less training (Acc@pi/18 0.526 against 0.262, MedErr 9.5 against 15.9 deg, novel \
+0.459 against 0.311). StarMap's orientation comes from peaks on a 48 x 48 grid with canview and depth read at \
+them and a similarity fit, each a source of error at this budget, while the classifier regresses the angles from \
+the pretrained global features. The synthetic categories share one canonical frame (front -y, up z), which also \
+lets it transfer to novel categories here. The node keeps StarMap (keypoints, a category-agnostic 3D interface); \
+the classifier is training-only." \
+		--limitation "The flip test (node parameter flip_test, the row $(SHIPPED_PRESET)_flip) adds 1.1 points of test \
+Acc@pi/6 (0.768 against 0.757) and 2.9 of Acc@pi/18 (0.291 against 0.262) and lowers MedErr (15.9 -> 15.5 deg), \
+leaves novel categories where they are (0.309 against 0.311), for twice the model time: 4.9x the reference per \
+crop, over the 4x budget the default was chosen in. It stays off by default, and the confidence file was fitted \
 without it." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \
@@ -293,8 +340,11 @@ confidence: confidence-data
 ## make confidence-ablation: candidate confidence features (leave-one-out jackknife of the fit, its first-order
 ## rotation sigma, the flip test's disagreement) added to the shipped ones on make confidence's objects and fit;
 ## AUROC / ECE per split in reports/confidence_ablation.md (docs/ablation.md). About 4 min on 2 cores.
+## ABLATION_MODEL: the model whose features are tried (docs/ablation.md measured the fifth run's:
+## make previous-model confidence-ablation ABLATION_MODEL=$(PREV_MODEL)).
+ABLATION_MODEL ?= $(MODEL)
 confidence-ablation: confidence-data
-	$(PY) -m training.confidence_ablation --model starmap_ros/models/starmap_default.onnx $(CONF_SPLITS) \
+	$(PY) -m training.confidence_ablation --model $(ABLATION_MODEL) $(CONF_SPLITS) \
 		--out $(CONF_DATA)/ablation.npz --report reports/confidence_ablation.md
 
 ## make filter-eval: the temporal filter (temporal_filter none vs so3) on rendered orbit and turn sequences;

@@ -5,7 +5,7 @@ recipe in the training config: the numbers of models/MODEL_CARD.md), one output 
 synthetic object, seeded), and what a broken or untrained model would fail: the starmap channel peaks on the
 object, ``StarMap()(image, box)`` answers with keypoints inside the box and an orientation, and over a few
 rendered objects of trained categories the median rotation error is far below a random guess (the median
-geodesic error of a uniformly random rotation is about 126 degrees; the card reports 27.3 on the test split).
+geodesic error of a uniformly random rotation is about 126 degrees; the card reports 15.9 on the test split).
 """
 
 from __future__ import annotations
@@ -42,12 +42,12 @@ def rendered():
 def test_shipped_model_metadata(precision):
     session = StarMapSession(MODELS[precision], threads=1)
     spec = session.spec
-    assert (spec.input_size, spec.output_size) == (128, 32)  # the lite0_128 preset
+    assert (spec.input_size, spec.output_size) == (192, 48)  # the lite0_192 preset
     assert spec.channels == ("starmap", "canview_x", "canview_y", "canview_z", "depth")
     np.testing.assert_allclose(spec.mean, (0.485, 0.456, 0.406))  # ImageNet (the graph maps it to Lite0's own)
     np.testing.assert_allclose(spec.std, (0.229, 0.224, 0.225))
     model_config = json.loads(spec.config_json)["model_config"]
-    assert model_config == {"network": "lite0", "input_size": 128, "output_size": 32, "decoder_widths": [128, 64, 64],
+    assert model_config == {"network": "lite0", "input_size": 192, "output_size": 48, "decoder_widths": [128, 64, 64],
                             "skips": True, "pretrained": True, "early_stages": 3, "early_lr_scale": 0.1,
                             "frozen_stages": 0, "out_channels": 5}
     categories = json.loads(spec.templates_json)["categories"]
@@ -66,16 +66,18 @@ def _crop(image: np.ndarray, box, size: int) -> np.ndarray:
 def test_shipped_model_output_on_a_rendered_object(precision, rendered):
     session = StarMapSession(MODELS[precision], threads=1)
     image, record = rendered[0]
-    batch = session.spec.normalize(_crop(image, record.box, 128)[None])
-    assert batch.shape == (1, 3, 128, 128) and batch.dtype == np.float32
+    size, grid = session.spec.input_size, session.spec.output_size
+    batch = session.spec.normalize(_crop(image, record.box, size)[None])
+    assert batch.shape == (1, 3, size, size) and batch.dtype == np.float32
     out = session.run(batch)
-    assert out.shape == (1, 5, 32, 32) and np.isfinite(out).all()
+    assert out.shape == (1, 5, grid, grid) and np.isfinite(out).all()
     starmap = out[0, 0]
     peak = np.unravel_index(np.argmax(starmap), starmap.shape)
     assert starmap[peak] > 0.05, f"no starmap peak above the paper's threshold (max {starmap.max():.3f})"
     # the object fills the crop's middle two thirds (side = 1.5 x the box): so should the peak
-    assert all(4 <= index < 28 for index in peak), f"the strongest peak {peak} lies at the crop's border"
-    blank = session.run(session.spec.normalize(np.full((1, 128, 128, 3), 127, np.uint8)))
+    border = grid // 8
+    assert all(border <= index < grid - border for index in peak), f"the strongest peak {peak} lies at the border"
+    blank = session.run(session.spec.normalize(np.full((1, size, size, 3), 127, np.uint8)))
     assert blank[0, 0].max() < starmap.max(), "a flat grey crop peaks as high as the object"
 
 
@@ -92,7 +94,7 @@ def test_shipped_model_estimates_rendered_objects(precision, rendered):
         xy = obj.keypoints_xy
         inside = ((xy[:, 0] > x0 - margin) & (xy[:, 0] < x1 + margin)
                   & (xy[:, 1] > y0 - margin) & (xy[:, 1] < y1 + margin))
-        # the lite0_128 model puts one of its 11 tvmonitor peaks on the crop's lower border: most, not all
+        # peaks may sit on the crop border for a part outside a tight box (lite0_128 did on a tvmonitor): most, not all
         assert inside.mean() >= 0.8, (record.category, xy[~inside])
         view = record.viewpoint
         truth = rotation_from_viewpoint(view.azimuth, view.elevation, view.theta)
