@@ -353,6 +353,15 @@ confidence-ablation: confidence-data
 filter-eval: venv
 	$(PY) -m training.filter_eval --out reports/filter --kinds orbit turn --seeds 10 11 12 13 14 15 --frames 40
 
+## make filter-grid: the grid the filter's defaults (core.so3_filter.FilterConfig) were chosen on: gain x velocity
+## gain x follow angle on the tuning seeds 0-2 (reports/filter_grid/grid.md), then a 3x faster turn and orbit
+## (reports/filter_grid_fast/grid.md) to check the smoother settings still follow. About 6 min on 2 cores.
+.PHONY: filter-grid
+filter-grid: venv
+	$(PY) -m training.filter_grid --out reports/filter_grid --seeds 0 1 2 --frames 40
+	$(PY) -m training.filter_grid --out reports/filter_grid_fast --seeds 0 1 2 --frames 40 --turn-deg 270 \
+		--arc-deg 120 --gains 0.2 0.3 0.5 --velocity-gains 0.02 0.05 0.2 --follow-degs 12 30 45
+
 ## make filter-bags: the temporal filter on two demo bags (orbit: camera around 3 still objects; turn: still camera,
 ## one object turning 90 deg), seed 10, 40 frames at 10 Hz, 320x240, each through starmap-bag run (temporal_filter
 ## none and so3, use_camera_info true) and starmap-bag eval; table in reports/filter_bags/filter_bags.md.

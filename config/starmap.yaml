@@ -38,8 +38,8 @@
     min_confidence: 0.0         # 0..1: estimates with P(error < 30 deg) below it become "no estimate"; 0 = none hidden
     temporal_filter: "none"     # none (raw orientations) | so3 (per-track SO(3) filter, tracks by id or box overlap)
     track_timeout: 1.0          # s (image stamps) without a detection before a track is dropped
-    filter_gain: 0.5            # so3: step toward a confidence-1 measurement per frame, (0, 1]; 1 = no smoothing
+    filter_gain: 0.3            # so3: step toward a confidence-1 measurement per frame, (0, 1]; 1 = no smoothing
     filter_gate_deg: 30.0       # so3: deg, measurements further from the filtered orientation are held back
     filter_jump_frames: 3       # so3: consistent held-back frames after which the jump is accepted (a real turn)
-    filter_follow_deg: 12.0     # so3: deg, a change this large is followed fully (gain rises with it); 0 = off
-    filter_velocity_gain: 0.2   # so3: [0, 0.99], angular-velocity estimate's gain (follows steady turns); 0 = off
+    filter_follow_deg: 30.0     # so3: deg, a change this large is followed fully (gain rises with it); 0 = off
+    filter_velocity_gain: 0.05  # so3: [0, 0.99], angular-velocity estimate's gain (follows steady turns); 0 = off

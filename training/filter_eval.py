@@ -70,19 +70,27 @@ def figures(errors, jitter) -> dict:
             "pairs": jit["jitter_pairs"]}
 
 
-def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filter_config: FilterConfig,
-                       min_confidence: float = 0.0) -> dict:
-    """{sequence name: {setting: figures}}, and the pooled figures of every setting under "all_<kind>" and
-    "all"."""
-    groups = ["all", *sorted({f"all_{c.kind}" for c in configs})]
-    pooled = {(g, s): ([], []) for g in groups for s in SETTINGS}  # errors, jitter pooled over sequences
-    report = {}
+def process_sequences(pipeline, configs: list[SequenceConfig]) -> list[tuple[SequenceConfig, list, list]]:
+    """Render each sequence and run every frame through the pipeline once: [(config, frames, [(result, boxes)])],
+    the raw estimates any number of filter settings are then scored on (``score_sequences``)."""
+    processed = []
     for config in configs:
         frames = render_sequence(config)
         results = []
         for frame in frames:
             boxes = Boxes(frame.boxes, np.ones(len(frame.boxes)), frame.categories)
             results.append((pipeline.process(frame.image, boxes, intrinsics=frame.intrinsics), boxes))
+        processed.append((config, frames, results))
+    return processed
+
+
+def score_sequences(processed, model_path, filter_config: FilterConfig, min_confidence: float = 0.0) -> dict:
+    """{sequence name: {setting: figures}} for ``process_sequences``' output, and the pooled figures of every
+    setting under "all_<kind>" and "all"."""
+    groups = ["all", *sorted({f"all_{c.kind}" for c, _, _ in processed})]
+    pooled = {(g, s): ([], []) for g in groups for s in SETTINGS}  # errors, jitter pooled over sequences
+    report = {}
+    for config, frames, results in processed:
         name = f"{config.kind}_seed{config.seed}"
         report[name] = {}
         for setting in SETTINGS:
@@ -98,6 +106,12 @@ def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filt
     for group in groups[::-1]:
         report[group] = {s: figures(*pooled[group, s]) for s in SETTINGS}
     return report
+
+
+def evaluate_sequences(pipeline, configs: list[SequenceConfig], model_path, filter_config: FilterConfig,
+                       min_confidence: float = 0.0) -> dict:
+    """``score_sequences`` of ``process_sequences``: one filter setting."""
+    return score_sequences(process_sequences(pipeline, configs), model_path, filter_config, min_confidence)
 
 
 def markdown(report: dict, header: str) -> str:
@@ -117,10 +131,9 @@ def markdown(report: dict, header: str) -> str:
     return "\n".join([header, "", *table, ""])
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m training.filter_eval", description=__doc__.split("\n\n")[0])
+def add_sequence_arguments(p: argparse.ArgumentParser) -> None:
+    """The flags that choose the model and the rendered sequences (shared with ``training.filter_grid``)."""
     p.add_argument("--model", default="", help="ONNX model (default: the shipped starmap_default.onnx)")
-    p.add_argument("--out", required=True, type=Path, help="folder for filter.md and filter.json")
     p.add_argument("--kinds", nargs="+", choices=SEQUENCE_KINDS, default=list(SEQUENCE_KINDS),
                    help="sequence kinds (default: orbit turn)")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="one sequence per kind and seed")
@@ -128,6 +141,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=10.0, help="frame rate (Hz)")
     p.add_argument("--arc-deg", type=float, default=40.0, help="orbit: the camera's sweep in degrees")
     p.add_argument("--turn-deg", type=float, default=90.0, help="turn: the object's turn in degrees")
+    p.add_argument("--min-confidence", type=float, default=0.0, help="hide estimates below this confidence")
+    p.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads")
+
+
+def sequence_configs(args: argparse.Namespace) -> list[SequenceConfig]:
+    """One ``SequenceConfig`` per (kind, seed) of ``add_sequence_arguments``' flags (ValueError if invalid)."""
+    return [SequenceConfig(kind=k, frames=args.frames, rate=args.rate, arc_deg=args.arc_deg, turn_deg=args.turn_deg,
+                           seed=s) for k in args.kinds for s in args.seeds]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m training.filter_eval", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, type=Path, help="folder for filter.md and filter.json")
+    add_sequence_arguments(p)
     p.add_argument("--gain", type=float, default=FilterConfig.gain, help="filter gain per confidence-1 frame")
     p.add_argument("--gate-deg", type=float, default=math.degrees(FilterConfig.gate_angle),
                    help="filter gate in degrees (larger jumps are held back)")
@@ -138,8 +165,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "gain)")
     p.add_argument("--jump-frames", type=int, default=FilterConfig.jump_frames,
                    help="consistent held-back frames after which a jump is accepted")
-    p.add_argument("--min-confidence", type=float, default=0.0, help="hide estimates below this confidence")
-    p.add_argument("--threads", type=int, default=2, help="ONNX Runtime threads")
     return p
 
 
@@ -155,8 +180,7 @@ def main(argv=None) -> int:
                                      jump_frames=args.jump_frames,
                                      follow_angle=math.radians(args.follow_deg) or None,
                                      velocity_gain=args.velocity_gain)
-        configs = [SequenceConfig(kind=k, frames=args.frames, rate=args.rate, arc_deg=args.arc_deg,
-                                  turn_deg=args.turn_deg, seed=s) for k in args.kinds for s in args.seeds]
+        configs = sequence_configs(args)
     except ValueError as error:
         print(f"filter_eval: {error}", file=sys.stderr)
         return 2

@@ -54,19 +54,17 @@ class FilterConfig:
     min_iou: box overlap (intersection over union) needed to match a detection without id to a track, in (0, 1].
     """
 
-    # 0.5: on rendered sequences (training.filter_eval, tuning seeds 0-2) 0.3 lagged a moving camera enough to
-    # raise MedErr; 0.5 cut the jitter about 8x with MedErr no higher than unfiltered
-    gain: float = 0.5
+    # gain 0.3, follow 30 deg (the gate), velocity gain 0.05: chosen for the 192 px model (lite0_192, less raw
+    # noise than the first run's model the earlier 0.5 / 12 deg / 0.2 were chosen with) by make filter-grid
+    # (training.filter_grid, tuning seeds 0-2; docs/reliability.md): jitter cut 5.4x (orbit) and 3.4x (turn) with
+    # MedErr lower than unfiltered on both, against 3.0x / 2.6x for the earlier settings. Smoother settings (gain
+    # 0.2, velocity 0.02, follow 45 deg) cut more there but raised the turn's MedErr 1.7 deg on a 3x faster
+    # motion; these lowered it on every sequence.
+    gain: float = 0.3
     time_constant_s: float | None = None
     gate_angle: float = math.radians(30.0)
-    # 12 deg: on the tuning seeds 0-2 (training.filter_eval, lite0_128 model) the fixed gain raised the turning
-    # object's MedErr 11.8 -> 14.2 deg; following from 12 deg gave 13.2 with the jitter still cut 2.3x (turn)
-    # and 5.7x (orbit); 8 deg cut the turn's jitter only 1.8x, 15-20 deg raised MedErr to 13.5-13.7
-    follow_angle: float | None = math.radians(12.0)
-    # 0.2: on the tuning seeds 0-2 (python -m training.filter_eval --velocity-gain G, lite0_128 model, G in 0-0.3)
-    # it lowered the turning object's MedErr 13.2 -> 12.2 deg with the jitter still cut 2.3x (turn) and 5.2x
-    # (orbit); 0.3 added jitter
-    velocity_gain: float = 0.2
+    follow_angle: float | None = math.radians(30.0)
+    velocity_gain: float = 0.05
     jump_frames: int = 3
     track_timeout: float = 1.0
     min_iou: float = 0.3
