@@ -136,8 +136,12 @@ def test_targets_and_markdown_of_a_results_dict():
 
 def test_gflop_of_the_shipped_model_with_computed_padding():
     """The Lite0 encoder's "same" padding is computed in the graph (Shape / Concat): plain shape inference
-    leaves the stem's shapes unknown; the constant-folded fallback counts them (about 0.24 GFLOP at 128 px)."""
+    leaves the stem's shapes unknown; the constant-folded fallback counts them (about 0.24 GFLOP at 128 px, the
+    convolutions' cost growing with the crop's area)."""
     from bench.roofline import onnx_gflop
     from starmap_ros.runtime.package_files import resolve_model_path
+    from starmap_ros.runtime.session import StarMapSession
 
-    assert 0.2 < onnx_gflop(resolve_model_path("")) < 0.3
+    path = resolve_model_path("")
+    expected = 0.245 * (StarMapSession(path, threads=1).spec.input_size / 128) ** 2
+    assert 0.85 * expected < onnx_gflop(path) < 1.15 * expected

@@ -86,14 +86,19 @@ def test_the_tool_runs_the_model_and_writes_the_table(tmp_path, capsys):
     out, report = tmp_path / "ablation.npz", tmp_path / "ablation.md"
     args = ["--model", str(resolve_model_path("")), "--data", root, "--split", "val", "test", "--out", str(out),
             "--calib-fraction", "0", "--threads", "1", "--batch-size", "4", "--report", str(report)]
-    # the shipped model misses every fake object by more than 30 degrees: no fit, a clear error, the file kept
-    assert main(args) == 2 and "both below and above" in capsys.readouterr().err
+    # the fake objects are unlike training renders: whether the model gets any of them within 30 deg depends on
+    # the model; either way the features are written, and a fit is refused with a clear error when none is right
+    assert main(args) in (0, 2)
     with np.load(out) as npz:
         arrays = {k: npz[k] for k in npz.files}
     assert tuple(arrays["feature_names"]) == FEATURE_NAMES + CANDIDATE_NAMES
     assert arrays["features"].shape == (14, len(FEATURE_NAMES) + len(CANDIDATE_NAMES))
     estimated = np.isfinite(arrays["errors"])
     assert estimated.sum() >= 6 and np.all(np.isfinite(arrays["features"][estimated][:, len(FEATURE_NAMES):]))
+    arrays["errors"] = np.where(estimated, 1.0, arrays["errors"])  # every estimate off by 57 deg: no fit
+    np.savez_compressed(out, **arrays)
+    capsys.readouterr()
+    assert main(args + ["--reuse"]) == 2 and "both below and above" in capsys.readouterr().err
     arrays["errors"] = np.where(np.arange(14) % 2 == 0, 0.1, arrays["errors"])  # half of them right: a fit exists
     np.savez_compressed(out, **arrays)
     assert main(args + ["--reuse"]) == 0
