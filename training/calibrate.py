@@ -13,7 +13,10 @@ Fit: standardisation and an L2 logistic regression (Newton / IRLS) on ``train`` 
 offset, centred: their mean is 0); then, on ``calib`` (``train`` when there is none), an isotonic calibration of
 the logistic probability (pool adjacent violators) and the covariance table (equal-count bins of the calibrated
 probability, mean outer product of the error vectors per bin; without error vectors mean(angle^2) / 3 per
-axis). ``train`` / ``calib`` objects of a ``group`` in ``UNSEEN_GROUPS`` (novel: categories the network never
+axis). Without a ``calib`` split both are cross-fitted (``--cross-fit K``, default 5): they are fitted on
+``train``'s out-of-fold logistic probabilities (each fold's from a fit on the other folds), not on the
+in-sample ones, which are more extreme than any new object's and would make the calibration over-confident.
+``train`` / ``calib`` objects of a ``group`` in ``UNSEEN_GROUPS`` (novel: categories the network never
 trained on) stay out of those fits: with the category prior they set the model's ``unseen_category_offset``,
 the logit offset that calibrates a category the fit never saw (a 1-D fit after the rest; without such objects
 it is 0, the average prior), and the test report scores such groups also with offsets fitted leaving the
@@ -345,14 +348,37 @@ def unseen_rows(data: CalibrationData, unseen_groups) -> np.ndarray:
     return np.zeros(len(data.errors), bool) if data.group is None else np.isin(data.group, list(unseen_groups))
 
 
+def out_of_fold_probabilities(z, labels, categories, l2: float, folds: int, seed: int = 0) -> np.ndarray:
+    """(N,) logistic probabilities of standardised features z (N, F), each from a fit (``fit_category_offsets``
+    with categories (N,) str, else ``fit_logistic``) on the other ``folds`` - 1 seeded random folds; a category
+    missing from a fold's fit gets the average prior."""
+    labels = np.asarray(labels, dtype=bool)
+    fold = np.random.default_rng(seed).permutation(len(labels)) % folds
+    p = np.zeros(len(labels))
+    for k in range(folds):
+        fit, held = fold != k, fold == k
+        if len(np.unique(labels[fit])) < 2:
+            raise ValueError(f"cross-fit: fold {k} leaves a fit with one label only; use fewer folds (--cross-fit)")
+        if categories is None:
+            weights, bias = fit_logistic(z[fit], labels[fit], l2)
+            offsets = np.zeros(int(held.sum()))
+        else:
+            weights, bias, table = fit_category_offsets(z[fit], labels[fit], np.asarray(categories)[fit], l2)
+            offsets = np.array([table.get(c, 0.0) for c in np.asarray(categories)[held]])
+        p[held] = sigmoid(z[held] @ weights + bias + offsets)
+    return p
+
+
 def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool = True, covariance_bins: int = 5,
                          max_error: float = DEFAULT_MAX_ERROR, category_prior: bool = True,
-                         unseen_groups=UNSEEN_GROUPS) -> ConfidenceModel:
+                         unseen_groups=UNSEEN_GROUPS, cross_fit: int = 5, cross_fit_seed: int = 0
+                         ) -> ConfidenceModel:
     """Fit on ``train`` (logistic, with per-category offsets when ``category_prior`` and the data name
     categories) and ``calib`` (isotonic, covariance; ``train`` when absent). ``train`` / ``calib`` objects of
     ``unseen_groups`` (categories the network never trained on) stay out of those fits and set
     ``unseen_category_offset`` instead (``fit_unseen_offset``), when the category prior is fitted (else they
-    join the main fit)."""
+    join the main fit). Without ``calib`` objects and with ``cross_fit`` >= 2 the isotonic and covariance fits
+    use ``out_of_fold_probabilities`` of ``train`` (``cross_fit`` folds, seeded by ``cross_fit_seed``)."""
     unseen = unseen_rows(data, unseen_groups) & (data.split != "test")
     if not (category_prior and data.category is not None and np.any(unseen)):
         unseen[:] = False  # without the prior there is no offset to fit: such objects join the main fit
@@ -371,12 +397,18 @@ def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool
         weights, bias = fit_logistic(z, labels, l2)
     raw = ConfidenceModel(data.feature_names, mean, std, weights, bias, [0.5], [np.zeros((3, 3))],
                           max_error=max_error, category_offsets=offsets)
-    raw_p = np.asarray(raw.logistic_probability(calib.features, _names(calib))).reshape(-1)
+    crossed = calib is train and cross_fit >= 2
+    if crossed:
+        raw_p = out_of_fold_probabilities(z, labels, train.category if offsets else None, l2, cross_fit,
+                                          cross_fit_seed)
+    else:
+        raw_p = np.asarray(raw.logistic_probability(calib.features, _names(calib))).reshape(-1)
     iso_x, iso_y = fit_isotonic(raw_p, calib.errors < max_error) if isotonic else (np.zeros(0), np.zeros(0))
     calibrated = np.interp(raw_p, iso_x, iso_y) if isotonic else raw_p
     cov_p, cov_m = fit_covariance_table(calibrated, calib.errors, calib.error_vectors, covariance_bins)
     info = {"n_train": int(len(train.errors)), "n_calib": int(len(calib.errors)), "n_dropped": data.dropped,
-            "calibrated_on": "calib" if calib is not train else "train", "l2": l2, "error": data.error_kind,
+            "calibrated_on": "calib" if calib is not train else ("train, cross-fitted" if crossed else "train"),
+            "cross_fit_folds": cross_fit if crossed else 0, "l2": l2, "error": data.error_kind,
             "category_prior": bool(offsets), "n_unseen_fit": 0}
     model = ConfidenceModel(data.feature_names, mean, std, weights, bias, cov_p, cov_m, iso_x, iso_y, max_error,
                             info, offsets)
@@ -467,6 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-category-prior", action="store_true",
                         help="fit no per-category logit offsets (default: fit them when the .npz has category)")
     parser.add_argument("--covariance-bins", type=int, default=5, help="equal-count bins of the covariance table")
+    parser.add_argument("--cross-fit", type=int, default=5,
+                        help="without a calib split: fit the isotonic and covariance on out-of-fold probabilities "
+                             "of this many folds of train (default 5; 0 or 1 = in-sample, the fit's own)")
+    parser.add_argument("--cross-fit-seed", type=int, default=0, help="seed of the cross-fit's fold assignment")
     parser.add_argument("--max-error-deg", type=float, default=30.0, help="error bound of the probability (degrees)")
     return parser
 
@@ -480,7 +516,7 @@ def main(argv=None) -> int:
         data = load_calibration_data(args.features)
         model = ConfidenceModel.load(args.measure) if args.measure is not None else fit_confidence_model(
             data, args.l2, not args.no_isotonic, args.covariance_bins, math.radians(args.max_error_deg),
-            not args.no_category_prior)
+            not args.no_category_prior, cross_fit=args.cross_fit, cross_fit_seed=args.cross_fit_seed)
     except (OSError, ValueError) as error:
         print(f"calibrate: {error}", file=sys.stderr)
         return 2

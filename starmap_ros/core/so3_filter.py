@@ -56,8 +56,8 @@ class FilterConfig:
 
     # gain 0.3, follow 30 deg (the gate), velocity gain 0.05: chosen for the 192 px model (lite0_192, less raw
     # noise than the first run's model the earlier 0.5 / 12 deg / 0.2 were chosen with) by make filter-grid
-    # (training.filter_grid, tuning seeds 0-2; docs/reliability.md): jitter cut 5.4x (orbit) and 3.4x (turn) with
-    # MedErr lower than unfiltered on both, against 3.0x / 2.6x for the earlier settings. Smoother settings (gain
+    # (training.filter_grid, tuning seeds 0-2; docs/reliability.md): jitter cut 5.4x (orbit) and 3.3x (turn) with
+    # MedErr lower than unfiltered on both, against 2.9x / 2.6x for the earlier settings. Smoother settings (gain
     # 0.2, velocity 0.02, follow 45 deg) cut more there but raised the turn's MedErr 1.7 deg on a 3x faster
     # motion; these lowered it on every sequence.
     gain: float = 0.3

@@ -277,3 +277,30 @@ def test_category_calibration_shows_which_category_is_over_confident():
     out = cal.category_calibration(confidence, errors, np.array(["boat"] * 4 + ["bed"] * 4))
     assert out == {"bed": {"n": 4, "mean_confidence": pytest.approx(0.2), "positive_rate": 0.5},
                    "boat": {"n": 4, "mean_confidence": pytest.approx(0.8), "positive_rate": 0.5}}
+
+
+def test_cross_fitted_calibration_is_less_over_confident_than_in_sample():
+    """Few objects and many features: the in-sample logistic probabilities are more extreme than a new object's,
+    so an isotonic table fitted on them is over-confident on held-out objects; out-of-fold probabilities are as
+    extreme as a new object's and calibrate it (the same weights either way)."""
+    rng = np.random.default_rng(0)
+    n_fit, n_test = 80, 20000
+    z = rng.normal(size=(n_fit + n_test, F))
+    logit = 1.2 * z[:, 0]  # one informative feature, the other F - 1 are noise the small fit overfits
+    good = rng.uniform(size=len(z)) < 1.0 / (1.0 + np.exp(-logit))
+    angle = np.where(good, math.radians(10.0), math.radians(60.0))
+    split = np.where(np.arange(len(z)) < n_fit, "train", "test")
+    data = cal.CalibrationData(z, angle, split, FEATURE_NAMES)
+    in_sample = cal.fit_confidence_model(data, l2=1e-4, cross_fit=0)
+    crossed = cal.fit_confidence_model(data, l2=1e-4, cross_fit=5)
+    np.testing.assert_array_equal(in_sample.weights, crossed.weights)
+    assert in_sample.info["calibrated_on"] == "train" and crossed.info["calibrated_on"] == "train, cross-fitted"
+    ece = {name: cal.evaluate_model(m, data)[0]["all"]["ece"] for name, m in (("in", in_sample), ("x", crossed))}
+    assert ece["x"] < 0.5 * ece["in"], ece
+    held = split == "test"
+    brier = {name: np.mean((m.predict(z[held]) - good[held]) ** 2) for name, m in (("in", in_sample), ("x", crossed))}
+    assert brier["x"] < brier["in"], brier
+    p = cal.out_of_fold_probabilities(z[:n_fit], good[:n_fit], None, 1e-4, folds=5)
+    assert p.shape == (n_fit,) and np.all((p > 0) & (p < 1))
+    with pytest.raises(ValueError, match="one label only"):
+        cal.out_of_fold_probabilities(z[:10], np.arange(10) == 0, None, 1e-4, folds=2)
