@@ -355,7 +355,7 @@ filter-eval: venv
 
 ## make filter-grid: the grid the filter's defaults (core.so3_filter.FilterConfig) were chosen on: gain x velocity
 ## gain x follow angle on the tuning seeds 0-2 (reports/filter_grid/grid.md), then a 3x faster turn and orbit
-## (reports/filter_grid_fast/grid.md) to check the smoother settings still follow. About 6 min on 2 cores.
+## (reports/filter_grid_fast/grid.md) to check the smoother settings still follow. About 4 min on 2 cores.
 .PHONY: filter-grid
 filter-grid: venv
 	$(PY) -m training.filter_grid --out reports/filter_grid --seeds 0 1 2 --frames 40

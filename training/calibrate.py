@@ -512,6 +512,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.out is None and args.measure is None:
         parser.error("give --out (fit and write a model) or --measure MODEL.json (measure a fitted one)")
+    if args.cross_fit < 0:
+        parser.error(f"--cross-fit must be >= 0 folds (0 or 1 = in-sample), got {args.cross_fit}")
     try:
         data = load_calibration_data(args.features)
         model = ConfidenceModel.load(args.measure) if args.measure is not None else fit_confidence_model(

@@ -84,16 +84,17 @@ def process_sequences(pipeline, configs: list[SequenceConfig]) -> list[tuple[Seq
     return processed
 
 
-def score_sequences(processed, model_path, filter_config: FilterConfig, min_confidence: float = 0.0) -> dict:
+def score_sequences(processed, model_path, filter_config: FilterConfig, min_confidence: float = 0.0,
+                    settings=SETTINGS) -> dict:
     """{sequence name: {setting: figures}} for ``process_sequences``' output, and the pooled figures of every
-    setting under "all_<kind>" and "all"."""
+    setting under "all_<kind>" and "all"; ``settings``: which of ``SETTINGS`` to score."""
     groups = ["all", *sorted({f"all_{c.kind}" for c, _, _ in processed})]
-    pooled = {(g, s): ([], []) for g in groups for s in SETTINGS}  # errors, jitter pooled over sequences
+    pooled = {(g, s): ([], []) for g in groups for s in settings}  # errors, jitter pooled over sequences
     report = {}
     for config, frames, results in processed:
         name = f"{config.kind}_seed{config.seed}"
         report[name] = {}
-        for setting in SETTINGS:
+        for setting in settings:
             refiner = FrameRefiner.for_model(model_path, RefineConfig(setting, min_confidence, filter_config))
             errors, jitter = per_object_values(frames, sequence_outputs(frames, results, refiner))
             # per (frame, object) in frame order: where a median moved, the trace shows why (filter.json only)
@@ -104,7 +105,7 @@ def score_sequences(processed, model_path, filter_config: FilterConfig, min_conf
                 pooled[group, setting][1].extend(jitter)
         report[name]["confidence"] = refiner.note
     for group in groups[::-1]:
-        report[group] = {s: figures(*pooled[group, s]) for s in SETTINGS}
+        report[group] = {s: figures(*pooled[group, s]) for s in settings}
     return report
 
 

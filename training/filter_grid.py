@@ -48,12 +48,14 @@ def run_grid(processed, model_path, base: FilterConfig, gains, velocity_gains, f
              min_confidence: float = 0.0) -> list[dict]:
     """One row per (gain, velocity gain, follow angle in degrees; 0 = off): the setting and its figures.
     ``base`` gives the other filter settings (gate, jump frames, timeouts)."""
+    unfiltered = score_sequences(processed, model_path, base, min_confidence, settings=("none",))
     rows = []
     for gain, velocity_gain, follow_deg in itertools.product(gains, velocity_gains, follow_degs):
         config = FilterConfig(gain=gain, gate_angle=base.gate_angle, follow_angle=math.radians(follow_deg) or None,
                               velocity_gain=velocity_gain, jump_frames=base.jump_frames,
                               track_timeout=base.track_timeout, min_iou=base.min_iou)
-        report = score_sequences(processed, model_path, config, min_confidence)
+        filtered = score_sequences(processed, model_path, config, min_confidence, settings=("so3",))
+        report = {name: {**unfiltered[name], **filtered[name]} for name in unfiltered}
         rows.append({"gain": gain, "velocity_gain": velocity_gain, "follow_deg": follow_deg,
                      **setting_figures(report)})
     return rows

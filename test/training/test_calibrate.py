@@ -304,3 +304,10 @@ def test_cross_fitted_calibration_is_less_over_confident_than_in_sample():
     assert p.shape == (n_fit,) and np.all((p > 0) & (p < 1))
     with pytest.raises(ValueError, match="one label only"):
         cal.out_of_fold_probabilities(z[:10], np.arange(10) == 0, None, 1e-4, folds=2)
+
+
+def test_cli_refuses_a_negative_fold_count(tmp_path, capsys):
+    synthetic_npz(tmp_path / "f.npz", n=200)
+    with pytest.raises(SystemExit):
+        cal.main(["--features", str(tmp_path / "f.npz"), "--out", str(tmp_path / "m.json"), "--cross-fit", "-1"])
+    assert "--cross-fit must be >= 0" in capsys.readouterr().err
