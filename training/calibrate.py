@@ -409,6 +409,8 @@ def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool
     info = {"n_train": int(len(train.errors)), "n_calib": int(len(calib.errors)), "n_dropped": data.dropped,
             "calibrated_on": "calib" if calib is not train else ("train, cross-fitted" if crossed else "train"),
             "cross_fit_folds": cross_fit if crossed else 0, "l2": l2, "error": data.error_kind,
+            # the out-of-fold AUROC of the fit objects: a less noisy figure than a small test split's
+            "cross_fit_auroc": auroc(raw_p, labels) if crossed else None,
             "category_prior": bool(offsets), "n_unseen_fit": 0}
     model = ConfidenceModel(data.feature_names, mean, std, weights, bias, cov_p, cov_m, iso_x, iso_y, max_error,
                             info, offsets)

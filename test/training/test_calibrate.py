@@ -295,6 +295,7 @@ def test_cross_fitted_calibration_is_less_over_confident_than_in_sample():
     crossed = cal.fit_confidence_model(data, l2=1e-4, cross_fit=5)
     np.testing.assert_array_equal(in_sample.weights, crossed.weights)
     assert in_sample.info["calibrated_on"] == "train" and crossed.info["calibrated_on"] == "train, cross-fitted"
+    assert in_sample.info["cross_fit_auroc"] is None and 0.5 < crossed.info["cross_fit_auroc"] < 1.0
     ece = {name: cal.evaluate_model(m, data)[0]["all"]["ece"] for name, m in (("in", in_sample), ("x", crossed))}
     assert ece["x"] < 0.5 * ece["in"], ece
     held = split == "test"
