@@ -213,6 +213,11 @@ model-reference: venv previous-model
 model: venv
 	$(PY) -m training.export --checkpoint $(RUN)/last.pt --out $(MODEL)
 	$(PY) -m training.quantize --model $(MODEL) --data $(DATA) --out $(MODEL:.onnx=_int8.onnx)
+	$(MAKE) model-eval
+## make model-eval: make model without the export: the shipped FP32 and INT8 models' reports, then the card (after
+## a decoder change, e.g. the solver's defaults; make model-reference re-evaluates the models the table compares).
+.PHONY: model-eval
+model-eval: venv
 	$(PY) -m training.evaluate --model $(MODEL) --data $(DATA) --split test novel --out reports/model_fp32 \
 		--latency-runs 50 --no-progress
 	$(PY) -m training.evaluate --model $(MODEL:.onnx=_int8.onnx) --data $(DATA) --split test novel \
@@ -254,7 +259,9 @@ recipe again from the previous run's weights, to 0.701, 0.732 then 0.738 (Acc@pi
 ones (MedErr 17.1 against 17.0 deg: it underfits; a 128 px sixth link moved no split beyond its noise), so the sixth and seventh runs are the same \
 recipe at a 192 px crop (a 48 x 48 peak grid; --init-from carries the weights across crop sizes): test 0.764 then \
 0.757 (Acc@pi/18 0.255 -> 0.262, MedErr 17.4 -> 15.9 deg), real meshes 0.592 then 0.626, novel 0.299 then 0.311 \
-(docs/ablation.md, 'The 192 px chain ships', with paired standard errors). Validation (docs/val_curves.png; the \
+(docs/ablation.md, 'The 192 px chain ships', with paired standard errors; these with the closed-form depth fit: \
+the solver's refinement, docs/solver.md, lifts the seventh to test 0.771, Acc@pi/18 0.301, MedErr 15.1 deg, real \
+meshes 0.633, novel 0.312). Validation (docs/val_curves.png; the \
 later runs' validation set adds FlightGear views, so the first run's curve is not on their scale) ended the \
 fine-tuning runs at 0.553, 0.570, 0.597, 0.643, 0.637 and 0.637 (plain). On the machine that trained them the \
 sixth run started from make campaign-import's checkpoint of the fifth (BatchNorms re-parameterised from the \
@@ -262,18 +269,18 @@ shipped ONNX file; docs/ablation.md, 'Continuing the chain on a fresh machine').
 or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
 		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
 data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), is now \
-behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.757) and on held-out real meshes (0.546 against \
-0.626; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
-and on novel categories with less training (Acc@pi/18 0.526 against 0.262, MedErr 9.5 against 15.9 deg, novel \
-0.459 against 0.311). StarMap's orientation comes from peaks on a 48 x 48 grid with canview and depth read at \
+behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.771) and on held-out real meshes (0.546 against \
+0.633; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
+and on novel categories with less training (Acc@pi/18 0.526 against 0.301, MedErr 9.5 against 15.1 deg, novel \
+0.459 against 0.312). StarMap's orientation comes from peaks on a 48 x 48 grid with canview and depth read at \
 them and a similarity fit, each a source of error at this budget, while the classifier regresses the angles from \
 the pretrained global features. The synthetic categories share one canonical frame (front -y, up z), which also \
 lets it transfer to novel categories here. The node keeps StarMap (keypoints, a category-agnostic 3D interface); \
 the classifier is training-only." \
 		--limitation "The flip test (node parameter flip_test, the row $(SHIPPED_PRESET)_flip) adds 1.1 points of test \
-Acc@pi/6 (0.768 against 0.757) and 2.9 of Acc@pi/18 (0.291 against 0.262) and lowers MedErr (15.9 -> 15.5 deg), \
-leaves novel categories where they are (0.309 against 0.311), for twice the model time: 4.9x the reference per \
-crop, over the 4x budget the default was chosen in. It stays off by default, and the confidence file was fitted \
+Acc@pi/6 (0.782 against 0.771) and 0.7 of Acc@pi/18 (0.308 against 0.301) and lowers MedErr (15.1 -> 14.3 deg), \
+leaves novel categories where they are (0.315 against 0.312), for twice the model time: over the 4x budget per \
+crop the default was chosen in (the table's row gives the ratio). It stays off by default, and the confidence file was fitted \
 without it." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \
@@ -336,6 +343,30 @@ confidence: confidence-data
 	$(PY) -m training.model_card --update-confidence starmap_ros/models/MODEL_CARD.md \
 		--confidence-report reports/confidence/starmap_default.json \
 		--confidence-report reports/confidence/starmap_default_int8.json
+
+## make solver-grid: the grid the depth solver's refinement defaults (core.depth_refine: depth_weight,
+## refine_max_deg) were chosen on: make confidence's fit renders (seen categories seed 12, novel seed 13), never the
+## splits the card reports; reports/solver_grid/grid.md, grid.png (docs/solver.md). About 1 min after the data.
+.PHONY: solver-grid
+solver-grid: confidence-data
+	$(PY) -m training.solver_grid --model $(MODEL) --seen $(CONF_FIT):val --novel $(CONF_FIT_NOVEL):novel \
+		--out reports/solver_grid --no-progress
+	cp reports/solver_grid/grid.png docs/solver_grid.png
+
+## make solver-compare: the shipped model with the refinement (make model-eval's reports) against the closed-form
+## fit (--depth-weight 1) on the card's splits, paired (training.compare_reports, Acc@pi/6 and Acc@pi/18):
+## reports/solver_compare_pi6.md, reports/solver_compare_pi18.md (docs/solver.md). About 3 min on 2 cores.
+.PHONY: solver-compare
+solver-compare: venv
+	$(PY) -m training.evaluate --model $(MODEL) --data $(DATA) --split test novel --depth-weight 1 \
+		--out reports/model_fp32_closed_form --latency-runs 0 --no-progress
+	$(PY) -m training.evaluate --model $(MODEL) --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
+		--depth-weight 1 --out reports/model_realmesh_closed_form --latency-runs 0 --no-progress
+	for t in 30 10; do \
+		$(PY) -m training.compare_reports --threshold-deg $$t --out reports/solver_compare_pi$$((180 / t)).md \
+			--base reports/model_fp32_closed_form --candidate reports/model_fp32 \
+			--base reports/model_realmesh_closed_form --candidate reports/model_realmesh || exit 1; \
+	done
 
 ## make confidence-ablation: candidate confidence features (leave-one-out jackknife of the fit, its first-order
 ## rotation sigma, the flip test's disagreement) added to the shipped ones on make confidence's objects and fit;

@@ -4,8 +4,8 @@ The outputs decoded are synthetic (5, G, G) maps of what a trained network emits
 (``synthetic_output``): Gaussian starmap peaks at the projections of the bench template's keypoints under a
 random viewpoint, canview and depth values at the peaks, and low background noise. The timed call is
 ``StarMapPipeline.process_outputs`` (peak finding, lifting, grid -> image pixels, template ids, the
-similarity solve, the optical-frame quaternion: everything after the model), per object, for frames of 1
-and 8 objects; the parts are timed alone as well.
+similarity solve and its refinement, the optical-frame quaternion: everything after the model), per object, for
+frames of 1 and 8 objects; the parts are timed alone as well, the solve also as the closed-form fit alone.
 """
 
 from __future__ import annotations
@@ -85,10 +85,13 @@ def measure_decode_cost(
     }
     cases["decode"] = lambda: decode(one, cfg.peak_threshold, cfg.max_peaks)
     cases["ids"] = lambda: assign_keypoint_ids(keypoints.canview, template, cfg.keypoint_id_max_distance)
-    cases["solve"] = lambda: solve_viewpoint(keypoints, cfg.solver, cfg.min_keypoints)
+    cases["solve"] = lambda: solve_viewpoint(keypoints, cfg.solver, cfg.min_keypoints, cfg.depth_weight,
+                                             cfg.refine_max_deg)
+    # the closed-form fit alone (depth_weight 1): what the depth solver's refinement adds
+    cases["solve_closed_form"] = lambda: solve_viewpoint(keypoints, cfg.solver, cfg.min_keypoints, 1.0)
     times = measure_interleaved(cases, repeats, warmup=2)
     per_object = {n: scaled(summarize(times[f"pipeline_{n}"]), 1.0 / n) for n in objects}
-    parts = {name: summarize(times[name]) for name in ("decode", "ids", "solve")}
+    parts = {name: summarize(times[name]) for name in ("decode", "ids", "solve", "solve_closed_form")}
     results = pipeline.process_outputs(*[frames[max(objects)][i] for i in (0, 2, 1)], config=cfg)
     return {
         "grid": int(grid),

@@ -17,6 +17,9 @@ BACKEND_NAMES = {
 }
 
 
+PART_LABELS = (("decode", "decode"), ("ids", "ids"), ("solve", "solve"), ("solve_closed_form", "solve closed-form"))
+
+
 def fmt(stats: dict | None, digits: int = 2) -> str:
     """'median [min - max]' of a summary, or 'n/a'."""
     if not stats:
@@ -177,7 +180,7 @@ def decode_section(decode: dict) -> list[str]:
                 preset,
                 result["grid"],
                 "1 (parts)",
-                ", ".join(f"{k} {parts[k]['median']:.3f}" for k in ("decode", "ids", "solve")),
+                ", ".join(f"{label} {parts[k]['median']:.3f}" for k, label in PART_LABELS if k in parts),
                 "",
                 "",
                 "",
@@ -195,8 +198,9 @@ def decode_section(decode: dict) -> list[str]:
     return [
         "## Decode + viewpoint solve + keypoint ids",
         "",
-        "`StarMapPipeline.process_outputs` (peaks, lifting, pixels, template ids, similarity solve, "
-        "quaternion) on synthetic trained-like outputs, per object.",
+        "`StarMapPipeline.process_outputs` (peaks, lifting, pixels, template ids, similarity solve and its "
+        "refinement (docs/solver.md), quaternion) on synthetic trained-like outputs, per object; the parts row "
+        "gives the closed-form solve alone (depth_weight 1) beside the refined one.",
         "",
         *markdown_table(header, rows),
         "",

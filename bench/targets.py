@@ -106,7 +106,7 @@ def _decode_rows(decode: dict) -> list[dict]:
     rows = []
     for preset, result in decode.items():
         parts = ", ".join(f"{k} {result['parts_ms'][k]['median'] * 1e3:.0f} us"
-                          for k in ("decode", "ids", "solve"))
+                          for k in ("decode", "ids", "solve", "solve_closed_form") if k in result["parts_ms"])
         for objects, share in result["share_of_model"].items():
             per_object = result["per_object_ms"][objects]["median"] * 1e3
             rows.append(_row("decode + solve + ids <= 2% of model time per object",

@@ -23,6 +23,8 @@
     min_box_size: 4.0           # px, boxes with a shorter longer side are rejected
     min_keypoints: 3            # keypoints needed for an orientation
     solver: "depth"             # depth (similarity with the depth channel) | pnp (weak perspective)
+    depth_weight: 0.3           # depth solver refinement: depth residual weight vs u, v; 1 = closed-form fit only
+    refine_max_deg: 180.0       # degrees the refined rotation may move from the closed-form one; 0 = no refinement
     keypoint_id_max_distance: 0.0  # canonical units; 0 = always the nearest template keypoint
     max_peaks: 0                # highest peaks kept per object; 0 = all
     class_names: ""             # "chair,car,...": integer class id i -> i-th category name; "" = ids are names

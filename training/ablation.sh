@@ -85,8 +85,10 @@ train_and_evaluate() {
         ${seed:+--seed $seed} --threads "$THREADS" --workers 1 --batch-size "$BATCH" --val-samples "$VAL_SAMPLES" \
         --image-cache memmap --no-progress --dense-targets off $flags > "runs/abl_$name.log" 2>&1
     echo "end   $(uptime)" >> "$out/uptime.txt"
+    # the closed-form depth fit (--depth-weight 1), the protocol of docs/ablation.md's tables: levers of training
+    # are compared apart from the decoder's refinement (docs/solver.md)
     "$PY" -m training.evaluate --checkpoint "$out/last.pt" --data "$DATA" --split test --out "reports/abl_$name" \
-        --threads "$THREADS" --no-progress > "reports/abl_$name.log" 2>&1
+        --threads "$THREADS" --depth-weight 1 --no-progress > "reports/abl_$name.log" 2>&1
 }
 
 write_table() {  # $TABLE: one row per finished run of the arguments

@@ -1,8 +1,8 @@
 """Paired comparison of two models evaluated on the same objects: is the candidate's accuracy gain real?
 
 ``python -m training.compare_reports --base reports/cmp_shipped --candidate reports/cmp_d5_192`` reads the
-``objects.jsonl`` that ``training.evaluate`` wrote for each model, matches the objects by (split, image), and per
-split prints Acc@pi/6 of both, their difference, and the difference's paired standard error. Both models saw the
+``objects.jsonl`` that ``training.evaluate`` wrote for each model, matches the objects by (data, split, image), and
+per split prints Acc@pi/6 of both, their difference, and the difference's paired standard error. Both models saw the
 same objects, so the noise of the difference comes only from the objects on which exactly one of them is right
 (the discordant pairs, McNemar): SE = sqrt(b + c) / n, where b objects are right for the base only and c for the
 candidate only. A difference of about two standard errors or more is unlikely to be the objects' luck. The median
@@ -11,7 +11,9 @@ views of one real mesh are not, so on the real-mesh splits it is a lower bound (
 mesh-clustered errors).
 
 Errors are the report's geodesic rotation errors (radians in the file) of one solver (``predicted/depth`` by
-default), symmetry-aware (``sym_errors``) unless ``--plain``; an object without a solution counts as pi.
+default), symmetry-aware (``sym_errors``) unless ``--plain``; an object without a solution counts as pi. Pooled
+reports (``--base`` repeated) may hold the same split name for different data (the procedural ``test`` of two
+caches): such a split gets one row per data folder, labelled ``split (folder)``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,9 +54,16 @@ class PairedSplit:
         return self.diff / self.se if self.se > 0 else 0.0
 
 
+def report_data(report_dir: str | Path) -> str:
+    """The data folder a report was evaluated on (``report.json``'s ``data``; "" for a report without one)."""
+    path = Path(report_dir) / "report.json"
+    return str(json.loads(path.read_text(encoding="utf-8")).get("data", "")) if path.is_file() else ""
+
+
 def load_errors(report_dir: str | Path, solver: str = "predicted/depth", symmetric: bool = True) -> dict:
     """{(split, image): error in radians} from ``report_dir/objects.jsonl``; no solution counts as pi. Objects
-    without a valid ground-truth viewpoint are left out, as the report's tables leave them out."""
+    without a valid ground-truth viewpoint are left out, as the report's tables leave them out. With several data
+    folders pooled, ``pooled_errors`` labels the splits."""
     path = Path(report_dir) / "objects.jsonl"
     if not path.is_file():
         raise SystemExit(f"{path}: not found; evaluate the model first (python -m training.evaluate --out "
@@ -73,6 +83,26 @@ def load_errors(report_dir: str | Path, solver: str = "predicted/depth", symmetr
         value = values[solver]
         errors[(record["split"], record["image"])] = math.pi if value is None else float(value)
     return errors
+
+
+def pooled_errors(reports, solver: str = "predicted/depth", symmetric: bool = True) -> dict:
+    """{(split label, image): error} over several reports: the label is the split, or ``split (folder)`` where
+    the same split comes from more than one data folder (their images would otherwise share keys)."""
+    loaded = [(os.path.basename(os.path.normpath(report_data(r))) or str(r), load_errors(r, solver, symmetric))
+              for r in reports]
+    folders: dict[str, set] = {}
+    for folder, errors in loaded:
+        for split, _ in errors:
+            folders.setdefault(split, set()).add(folder)
+    pooled = {}
+    for folder, errors in loaded:
+        for (split, image), value in errors.items():
+            label = split if len(folders[split]) == 1 else f"{split} ({folder})"
+            if (label, image) in pooled:
+                raise SystemExit(f"{label} {image}: in two of the pooled reports; pool reports of different "
+                                 "objects only")
+            pooled[(label, image)] = value
+    return pooled
 
 
 def compare_split(split: str, base: dict, candidate: dict, threshold_rad: float) -> PairedSplit:
@@ -129,10 +159,8 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if len(args.base) != len(args.candidate):
         p.error(f"{len(args.base)} --base against {len(args.candidate)} --candidate: give one candidate per base")
-    base, candidate = {}, {}
-    for b, c in zip(args.base, args.candidate):
-        base.update(load_errors(b, args.solver, not args.plain))
-        candidate.update(load_errors(c, args.solver, not args.plain))
+    base = pooled_errors(args.base, args.solver, not args.plain)
+    candidate = pooled_errors(args.candidate, args.solver, not args.plain)
     rows = compare(base, candidate, math.radians(args.threshold_deg))
     text = markdown(rows, ", ".join(args.base), ", ".join(args.candidate), args.threshold_deg)
     print(text, end="")

@@ -22,6 +22,9 @@ to the view-frame points that the node publishes:
   estimated from the weighted residual (crop-side units, 3N coordinates against 7 fitted parameters), n_eff =
   1 / sum(w^2) of the normalised weights and lambda_k the eigenvalues of the weighted inertia tensor of the
   centred canonical points (canonical units^2).
+- ``refine_angle`` (radians): how far the depth solver's refinement (``core.depth_refine``, the shipped
+  ``depth_weight`` and ``refine_max_deg``) moved the rotation from the closed-form fit: where the down-weighted
+  depth and the image positions disagree with the depth channel, the pose is less certain.
 - ``flip_angle`` (radians): the angle between the orientation decoded from the crop and the one decoded from the
   mirrored crop mapped back (``runtime.flip_test.mirror_output``): the network's second opinion, for twice the
   model time (pi where the mirrored crop gives no estimate).
@@ -38,13 +41,14 @@ import numpy as np
 
 from starmap_ros.core.confidence import FEATURE_NAMES
 from starmap_ros.core.confidence_features import object_fit_points
+from starmap_ros.core.depth_refine import refine_similarity
 from starmap_ros.core.geometry import rotation_error, similarity_transform
 from starmap_ros.runtime.flip_test import mirror_output
 from training.calibrate import CalibrationData, evaluate_model, fit_confidence_model, load_calibration_data
 from training.confidence_data import PREDICTED_KEY, arrays_from_args, build_parser
 from training.eval_objects import decode_variants
 
-CANDIDATE_NAMES = ("jackknife_max_angle", "jackknife_mean_angle", "rotation_sigma", "flip_angle")
+CANDIDATE_NAMES = ("jackknife_max_angle", "jackknife_mean_angle", "rotation_sigma", "refine_angle", "flip_angle")
 
 
 def jackknife_angles(canview, points_view, weights) -> tuple[float, float]:
@@ -82,17 +86,26 @@ def rotation_sigma(canview, points_view, weights) -> float:
     return math.sqrt(noise_var * float(np.sum(1.0 / eigenvalues)) / n_eff) / max(scale, 1e-12)
 
 
+def refine_angle(canview, points_view, weights) -> float:
+    """Radians between the closed-form similarity fit and the shipped refinement of it (``core.depth_refine``'s
+    defaults); arrays as for ``jackknife_angles``."""
+    scale, rotation, _ = similarity_transform(canview, points_view, weights)
+    refined, _, _, _ = refine_similarity(canview, points_view, np.asarray(weights, dtype=np.float64),
+                                         np.array([len(weights)]), rotation[None], np.array([scale]))
+    return float(rotation_error(rotation, refined[0]))
+
+
 def geometric_candidates(result) -> np.ndarray:
-    """(3,): jackknife_max_angle, jackknife_mean_angle, rotation_sigma of one ``ObjectResult`` (NaN without an
-    estimate)."""
+    """(4,): jackknife_max_angle, jackknife_mean_angle, rotation_sigma, refine_angle of one ``ObjectResult``
+    (NaN without an estimate)."""
     fit = None if result is None else object_fit_points(result)
     if fit is None:
-        return np.full(3, np.nan)
+        return np.full(4, np.nan)
     points = tuple(np.asarray(a, dtype=np.float64) for a in fit[:3])
     try:
-        return np.array([*jackknife_angles(*points), rotation_sigma(*points)])
+        return np.array([*jackknife_angles(*points), rotation_sigma(*points), refine_angle(*points)])
     except ValueError:
-        return np.full(3, np.nan)  # degenerate points: the base features are NaN too
+        return np.full(4, np.nan)  # degenerate points: the base features are NaN too
 
 
 def flip_angle(result, mirrored) -> float:
@@ -106,7 +119,7 @@ def flip_angle(result, mirrored) -> float:
 
 
 def candidate_extras(pipeline, batch, cropped, decoded, config) -> list[np.ndarray]:
-    """``training.confidence_data.records_rows``'s extras hook: the ``CANDIDATE_NAMES`` values (4,) of each
+    """``training.confidence_data.records_rows``'s extras hook: the ``CANDIDATE_NAMES`` values (5,) of each
     cropped record, the mirrored crops run as one more model call."""
     mirrored_out = mirror_output(np.asarray(pipeline.runner.run(np.ascontiguousarray(batch[..., ::-1]))))
     mirrored = decode_variants(pipeline, mirrored_out, cropped, config)[PREDICTED_KEY]

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from starmap_ros.core.boxes import Boxes
+from starmap_ros.core.depth_refine import DEPTH_WEIGHT, REFINE_MAX_DEG, check_refine_settings
 from starmap_ros.core.geometry import rotation_error, view_to_optical
 from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.keypoint_ids import Template
@@ -66,7 +67,9 @@ class EvalConfig:
     """threshold: starmap peak threshold; alpha: PCK fraction of the box size; batch_size: crops per call;
     flip_test: average with the mirrored crop; min_keypoints: peaks a viewpoint needs; crop_scale: crop side /
     longer box side; sigma: ground-truth starmap Gaussian (output-grid px) of the ablation (use the training one);
-    crop: "record" (each record's own crop: perspective for perspective records) or "affine" (module docstring).
+    crop: "record" (each record's own crop: perspective for perspective records) or "affine" (module docstring);
+    depth_weight, refine_max_deg: the depth solver's refinement (``core.depth_refine``; 1 / 0: the paper's
+    closed-form fit).
     """
 
     threshold: float = 0.05
@@ -77,17 +80,21 @@ class EvalConfig:
     crop_scale: float = 1.5
     sigma: float = 1.75
     crop: str = "record"
+    depth_weight: float = DEPTH_WEIGHT
+    refine_max_deg: float = REFINE_MAX_DEG
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.threshold < 1.0 and 0.0 < self.alpha <= 1.0 and self.batch_size >= 1):
             raise ValueError(f"EvalConfig: need 0 <= threshold < 1, 0 < alpha <= 1, batch_size >= 1: {self}")
         if self.crop not in CROP_MODES:
             raise ValueError(f"EvalConfig: crop must be one of {CROP_MODES}, got {self.crop!r}")
+        check_refine_settings(self.depth_weight, self.refine_max_deg)
 
     def decode_config(self, solver: str = "depth") -> DecodeConfig:
         """The node's DecodeConfig with this evaluation's threshold, crop scale and minimum keypoints."""
         return DecodeConfig(peak_threshold=self.threshold, crop_scale=self.crop_scale,
-                            min_keypoints=self.min_keypoints, solver=solver)
+                            min_keypoints=self.min_keypoints, solver=solver, depth_weight=self.depth_weight,
+                            refine_max_deg=self.refine_max_deg)
 
 
 def evaluation_pipeline(runner: ModelRunner, templates: dict[str, Template], config: EvalConfig

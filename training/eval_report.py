@@ -136,6 +136,15 @@ def perspective_table_lines(split: dict[str, Any], config: dict[str, Any]) -> li
             "between the optical axis and the box-centre ray.", "", *markdown_table(header, rows), ""]
 
 
+def _solver_words(config: dict[str, Any]) -> str:
+    """How the depth solver ran (reports written before its refinement have no setting: the closed-form fit)."""
+    weight, max_deg = config.get("depth_weight", 1.0), config.get("refine_max_deg", 0.0)
+    if weight >= 1.0 or max_deg <= 0.0:
+        return "depth solver: the closed-form similarity fit"
+    return (f"depth solver: closed-form fit refined with depth weight {weight:g} within {max_deg:g} deg "
+            "(docs/solver.md)")
+
+
 def markdown(report: dict[str, Any]) -> str:
     config = report["config"]
     lines = [
@@ -143,7 +152,8 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Data `{report['data']}`, templates from {report['templates']}; input {report['input_size']} px, "
         f"output {report['output_size']} cells; peak threshold {config['threshold']}, flip test "
-        f"{'on' if config['flip_test'] else 'off'}. MedErr in degrees; failures count as error pi, "
+        f"{'on' if config['flip_test'] else 'off'}; {_solver_words(config)}. MedErr in degrees; failures count "
+        "as error pi, "
         "MedErr (paper) leaves them out; 'failed' = objects without a solution (depth/PnP).",
         "",
     ]

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from starmap_ros.core.depth_refine import DEPTH_WEIGHT, REFINE_MAX_DEG, check_refine_settings
 from starmap_ros.core.keypoint_ids import Template, load_templates, templates_from_json
 from starmap_ros.runtime.model_spec import ModelSpec
 from training.eval_objects import CROP_MODES, EvalConfig, evaluate_records
@@ -152,6 +153,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threshold", type=float, default=0.05, help="starmap peak threshold")
     p.add_argument("--alpha", type=float, default=0.1, help="PCK threshold as a fraction of max(h, w) of the box")
     p.add_argument("--flip-test", action="store_true", help="average with the horizontally mirrored crop")
+    p.add_argument("--depth-weight", type=float, default=DEPTH_WEIGHT,
+                   help="depth solver: weight of the depth residual in its refinement, (0, 1]; 1 = the paper's "
+                        "closed-form fit alone")
+    p.add_argument("--refine-max-deg", type=float, default=REFINE_MAX_DEG,
+                   help="depth solver: degrees the refined rotation may move from the closed-form one; 0 = none")
     p.add_argument("--crop", choices=CROP_MODES, default="record",
                    help="record: each record's own crop (perspective with the record's camera for wide-camera "
                         "records, affine otherwise); affine: the affine crop for all (the node without CameraInfo)")
@@ -164,7 +170,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     from training.eval_report import write_report
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        check_refine_settings(args.depth_weight, args.refine_max_deg)
+    except ValueError as error:
+        parser.error(f"--depth-weight / --refine-max-deg: {error}")
     make = onnx_predictor if args.model else torch_predictor
     predictor, spec, _ = make(args.model or args.checkpoint, args.threads)
     runner = PredictorRunner(spec, predictor)
@@ -175,6 +186,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         batch_size=args.batch_size,
         flip_test=args.flip_test,
         crop=args.crop,
+        depth_weight=args.depth_weight,
+        refine_max_deg=args.refine_max_deg,
         sigma=target_sigma(trained_sigma, spec.output_size),
     )
     templates, templates_source = resolve_templates(args, spec)

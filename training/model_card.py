@@ -222,8 +222,21 @@ def _real_mesh_lines(manifest: dict[str, Any]) -> list[str]:
             "table's test meshes are never rendered into training data (`make eval-realmesh` scores them)."]
 
 
-def _data_lines(data: str) -> list[str]:
-    manifest = _load_json(os.path.join(data, "manifest.json"))
+def training_manifest(run: str, data: str) -> dict[str, Any]:
+    """The manifest of the data ``run`` trained on: its record's ``data_manifest.json`` (``training.train`` copies
+    it; ``generate --plan-only`` rebuilds it), else ``data/manifest.json``. SystemExit when that holds no training
+    split: the folder was regenerated for evaluation only and would misdescribe the training data."""
+    recorded = run_file(run, "data_manifest.json")
+    manifest = _load_json(recorded if os.path.isfile(recorded) else os.path.join(data, "manifest.json"))
+    if not manifest.get("splits", {}).get("train", {}).get("samples"):
+        raise SystemExit(f"model_card: neither {recorded} nor {data}/manifest.json describes a training split "
+                         f"({data} holds evaluation splits only): write the run's data record with the "
+                         "generator's training command plus --plan-only " + recorded)
+    return manifest
+
+
+def _data_lines(run: str, data: str) -> list[str]:
+    manifest = training_manifest(run, data)
     cfg = manifest["config"]
     sizes = ", ".join(f"{k} {v['samples']}" for k, v in manifest["splits"].items())
     sources = ",".join(sorted({i.split("/")[0] for ids in manifest.get("real_models", {}).values() for i in ids}))
@@ -313,7 +326,7 @@ def build_card(args: argparse.Namespace) -> str:
         f"`{os.path.basename(args.model)}` ({size_mib:.2f} MiB, sha256 `{_sha256(args.model)}`) and its static "
         f"INT8 sibling. {network_line(config)}",
         "",
-        "## Data", "", *_data_lines(data), "",
+        "## Data", "", *_data_lines(args.run, data), "",
         "## Training", "", *_training_lines(args.run), "",
         "## Accuracy", "", *_aim_lines(fp32), "",
         "Reproduce the tables with the commands in each section's heading line "

@@ -3,7 +3,8 @@
 Run directories (``runs/NAME``: checkpoints, logs) are ignored by git and live only on the machine that trained,
 but the model card adds up the whole ``--init-from`` chain behind the shipped model and draws its validation
 curves. So ``make model-card`` saves, for every run of the chain found on this machine, ``config.json``,
-``summary.json``, ``val_log.csv`` and ``train_log.csv`` to ``docs/campaign/NAME/``
+``summary.json``, ``val_log.csv``, ``train_log.csv`` and ``data_manifest.json`` (the training data's manifest,
+from which the card describes the data) to ``docs/campaign/NAME/``
 (``python -m training.run_record --chain runs/lite0_d4``), and the card and ``training.val_curve`` read a run's
 file from its directory when it is here, else from that record (``run_file``). A later machine then continues the
 chain from the shipped model (``training.onnx_import``) and still writes the whole card.
@@ -16,7 +17,7 @@ import os
 import shutil
 
 RECORD_DIR = "docs/campaign"
-RECORD_FILES = ("config.json", "summary.json", "val_log.csv", "train_log.csv")
+RECORD_FILES = ("config.json", "summary.json", "val_log.csv", "train_log.csv", "data_manifest.json")
 MAX_FILE_BYTES = 2 * 1024 * 1024  # a run's logs are a few hundred rows; anything bigger is not a run's record
 
 

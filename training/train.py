@@ -3,9 +3,10 @@
 The curriculum runs stage 1 (starmap), 2 (+ canview), 3 (+ depth); each stage's length is given in optimiser
 steps (``--stage-steps``), in epochs (``--stage-epochs``) or as shares of a wall-clock budget
 (``--time-budget-minutes`` with ``--stage-fractions``). Entering a stage zeroes the output rows of the newly
-supervised channels. Written to ``--out``: ``config.json``, ``train_log.csv`` (loss terms per logging
-interval), ``val_log.csv`` (validation loss, Acc@pi/6, MedErr), ``last.pt`` (periodic, and at the end),
-``stage{1,2,3}.pt`` (each stage's end) and ``summary.json``.
+supervised channels. Written to ``--out``: ``config.json``, ``data_manifest.json`` (a copy of the data's
+``manifest.json``: the model card describes the training data from it after the data is gone),
+``train_log.csv`` (loss terms per logging interval), ``val_log.csv`` (validation loss, Acc@pi/6, MedErr),
+``last.pt`` (periodic, and at the end), ``stage{1,2,3}.pt`` (each stage's end) and ``summary.json``.
 
 ``--resume`` continues a stopped run (weights, optimiser, step, stage). ``--init-from CKPT --start-stage 3``
 starts a new run from a finished run's weights (fresh optimiser, step count and schedule), e.g. to train the
@@ -25,6 +26,7 @@ import dataclasses
 import json
 import os
 import shlex
+import shutil
 import sys
 from collections.abc import Callable
 from typing import Any
@@ -284,6 +286,9 @@ def prepare_run_dir(args: argparse.Namespace, run: TrainingRun, config: ModelCon
     }
     with open(os.path.join(args.out, "config.json"), "w", encoding="utf-8") as f:
         json.dump(facts, f, indent=2, default=str)
+    manifest = os.path.join(args.data, "manifest.json")
+    if os.path.isfile(manifest):
+        shutil.copyfile(manifest, os.path.join(args.out, "data_manifest.json"))
 
 
 def build_run(args: argparse.Namespace, ddp: Distributed, device: torch.device) -> TrainingRun:

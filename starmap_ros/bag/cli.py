@@ -81,7 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
     tune.add_argument("bag", type=Path, help="input bag")
     tune.add_argument("--param", action="append", required=True, metavar="NAME=START:STOP:STEP",
                       help="a parameter to sweep (peak_threshold, keypoint_id_max_distance, min_keypoints, "
-                           "max_peaks), as START:STOP:STEP or V1,V2,...; repeat for a grid")
+                           "max_peaks, depth_weight, refine_max_deg), as START:STOP:STEP or V1,V2,...; "
+                           "repeat for a grid")
     tune.add_argument("--metric", default="acc_pi6",
                       help="what to optimise: acc_pi6, acc_pi18, med_err_deg, pck_learned, pck_oracle, "
                            "failure_rate, keypoints_per_object")

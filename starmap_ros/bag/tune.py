@@ -36,7 +36,8 @@ from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.perspective import PerspectiveCropTransform
 from starmap_ros.starmap import StarMap
 
-TUNABLE = {"peak_threshold": float, "keypoint_id_max_distance": float, "min_keypoints": int, "max_peaks": int}
+TUNABLE = {"peak_threshold": float, "keypoint_id_max_distance": float, "min_keypoints": int, "max_peaks": int,
+           "depth_weight": float, "refine_max_deg": float}
 MAX_COMBINATIONS = 5000
 TUNED_YAML = "starmap_tuned.yaml"
 

@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass, fields
 from pathlib import Path
 
+from starmap_ros.core.depth_refine import DEPTH_WEIGHT, REFINE_MAX_DEG
 from starmap_ros.core.so3_filter import FilterConfig
 from starmap_ros.core.viewpoint import METHODS
 from starmap_ros.runtime.package_files import resolve_model_path
@@ -84,6 +85,10 @@ PARAMETERS: tuple[ParamSpec, ...] = (
     ParamSpec("min_keypoints", 3, "keypoints needed for an orientation", limits=(3, 100)),
     ParamSpec("solver", "depth", "viewpoint solver: depth (similarity with the depth channel) or pnp "
               "(weak-perspective, depth ignored)", choices=METHODS),
+    ParamSpec("depth_weight", DEPTH_WEIGHT, "depth solver: weight of the depth residual relative to u and v in "
+              "its refinement; 1 = the paper's closed-form similarity fit alone", limits=(0.01, 1.0)),
+    ParamSpec("refine_max_deg", REFINE_MAX_DEG, "depth solver: degrees the refined rotation may move from the "
+              "closed-form one (further: the closed-form one is kept); 0 = no refinement", limits=(0.0, 180.0)),
     ParamSpec("keypoint_id_max_distance", 0.0, "canonical-unit cut-off for template keypoint ids; 0 = none",
               limits=(0.0, 10.0)),
     ParamSpec("max_peaks", 0, "keep only the highest peaks per object; 0 = all", limits=(0, 1000)),
@@ -175,6 +180,8 @@ class NodeSettings:
     min_box_size: float
     min_keypoints: int
     solver: str
+    depth_weight: float
+    refine_max_deg: float
     keypoint_id_max_distance: float
     max_peaks: int
     class_names: str
@@ -218,6 +225,7 @@ class NodeSettings:
             peak_threshold=float(self.peak_threshold), crop_scale=float(self.crop_scale),
             max_detections=int(self.max_detections), min_box_size=float(self.min_box_size),
             min_keypoints=int(self.min_keypoints), solver=str(self.solver),
+            depth_weight=float(self.depth_weight), refine_max_deg=float(self.refine_max_deg),
             keypoint_id_max_distance=float(self.keypoint_id_max_distance) or None,
             max_peaks=int(self.max_peaks) or None)
 

@@ -34,6 +34,7 @@ import numpy as np
 from starmap_ros.core.boxes import Boxes, box_drop_reasons, validate_boxes
 from starmap_ros.core.crop import CropMap, crop_transform_for_box
 from starmap_ros.core.decode import Keypoints, decode_batch
+from starmap_ros.core.depth_refine import DEPTH_WEIGHT, REFINE_MAX_DEG
 from starmap_ros.core.geometry import quaternion_from_matrix, view_to_optical
 from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.keypoint_ids import Template, assign_keypoint_ids, nearest_template_points, templates_from_json
@@ -68,8 +69,11 @@ class DecodeConfig:
     """Per-frame settings. peak_threshold: starmap value a peak must exceed; crop_scale: crop side / longer
     box side; max_detections: boxes kept per frame (highest scores); min_box_size: longer box side in image
     px below which a box is rejected; min_keypoints: peaks needed for a viewpoint (>= 3); solver: "depth"
-    (similarity with the depth channel) or "pnp" (weak-perspective); keypoint_id_max_distance: canonical-
-    unit cut-off for template ids (None = always the nearest); max_peaks: keep the highest peaks (None = all).
+    (similarity with the depth channel) or "pnp" (weak-perspective); depth_weight, refine_max_deg: the depth
+    solver's refinement (the depth residual's weight relative to u and v, in (0, 1], 1 = the paper's closed-form
+    fit; degrees the refined rotation may move, 0 = no refinement; ``core.depth_refine``); keypoint_id_max_distance:
+    canonical-unit cut-off for template ids (None = always the nearest); max_peaks: keep the highest peaks (None =
+    all).
     """
 
     peak_threshold: float = 0.05
@@ -78,6 +82,8 @@ class DecodeConfig:
     min_box_size: float = 4.0
     min_keypoints: int = 3
     solver: str = "depth"
+    depth_weight: float = DEPTH_WEIGHT
+    refine_max_deg: float = REFINE_MAX_DEG
     keypoint_id_max_distance: float | None = None
     max_peaks: int | None = None
 
@@ -90,6 +96,10 @@ class DecodeConfig:
             (np.isfinite(self.min_box_size) and self.min_box_size >= 0, "min_box_size must be >= 0 pixels"),
             (int(self.min_keypoints) >= 3, "min_keypoints must be >= 3 (a rotation needs three points)"),
             (self.solver in METHODS, f"solver must be one of {METHODS}"),
+            (np.isfinite(self.depth_weight) and 0.0 < self.depth_weight <= 1.0,
+             "depth_weight must be in (0, 1] (1: the closed-form depth fit)"),
+            (np.isfinite(self.refine_max_deg) and 0.0 <= self.refine_max_deg <= 180.0,
+             "refine_max_deg must be in [0, 180] degrees (0: no refinement)"),
             (self.keypoint_id_max_distance is None or self.keypoint_id_max_distance > 0,
              "keypoint_id_max_distance must be > 0 canonical units or None (no cut-off)"),
             (self.max_peaks is None or int(self.max_peaks) >= 1,
@@ -261,7 +271,8 @@ class StarMapPipeline:
         indices = np.arange(n) if detection_indices is None else np.asarray(detection_indices).reshape(-1)
         # peaks of all crops and the depth solve in vectorised passes; ids and messages stay per object
         keypoints = [_finite_scores(k) for k in decode_batch(out, cfg.peak_threshold, cfg.max_peaks)] if n else []
-        solutions = solve_viewpoints(keypoints, cfg.solver, cfg.min_keypoints) if n else []
+        solutions = solve_viewpoints(keypoints, cfg.solver, cfg.min_keypoints, cfg.depth_weight,
+                                     cfg.refine_max_deg) if n else []
         return [self._decode_object(keypoints[i], solutions[i], transforms[i], boxes, i, int(indices[i]), cfg)
                 for i in range(n)]
 

@@ -127,6 +127,20 @@ def test_sweep_reproduces_the_run_and_writes_a_usable_yaml(data, tmp_path):
     assert again["cache_reused"] and again["rows"] == result["rows"]
 
 
+def test_the_depth_solver_refinement_is_tunable(data, tmp_path):
+    root, model, scenes, bag, params = data
+    options = RunOptions(model=str(model), progress=False)
+    result = tune_bag(bag, bag, ["depth_weight=0.3,1"], "med_err_deg", tmp_path / "tune", params, options,
+                      plots=False)
+    rows = {r["values"]["depth_weight"]: r["metrics"] for r in result["rows"]}
+    predictions, _ = ev.load_predictions(root / "run")  # the run used the default, depth_weight 0.3
+    run_metrics = ev.evaluate(predictions, ev.load_ground_truth(bag)[0])["all"]
+    assert rows[0.3]["med_err_deg"] == pytest.approx(run_metrics["med_err_deg"], abs=1e-12)
+    assert rows[1.0]["med_err_deg"] != rows[0.3]["med_err_deg"]  # the closed-form fit answers differently
+    tuned = load_settings(tmp_path / "tune" / "starmap_tuned.yaml")
+    assert tuned.depth_weight == result["best"]["values"]["depth_weight"]
+
+
 def test_tune_cli_rejects_bad_requests(data, tmp_path, capsys):
     root, model, scenes, bag, params = data
     args = ["tune", str(bag), "--gt", str(bag), "--out", str(tmp_path / "t"), "--params", str(params),

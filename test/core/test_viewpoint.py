@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from starmap_ros.core.decode import Keypoints, decode
+from starmap_ros.core.depth_refine import DEPTH_WEIGHT
 from starmap_ros.core.geometry import rotation_error, rotation_from_viewpoint
 from starmap_ros.core.viewpoint import estimate_rotation, solve_viewpoint, solve_viewpoints
 
@@ -16,10 +17,11 @@ def random_viewpoints(n, seed=0):
                      rng.uniform(np.radians(-20), np.radians(20), n)], axis=1)
 
 
-def end_to_end_errors_deg(method, n=300, grid=64):
+def end_to_end_errors_deg(method, n=300, grid=64, depth_weight=DEPTH_WEIGHT):
     errors = []
     for a, e, t in random_viewpoints(n):
-        rotation = estimate_rotation(render_output(a, e, t, grid=grid), 0.05, method=method)
+        rotation = estimate_rotation(render_output(a, e, t, grid=grid), 0.05, method=method,
+                                     depth_weight=depth_weight)
         errors.append(np.inf if rotation is None else
                       np.degrees(rotation_error(rotation, rotation_from_viewpoint(a, e, t))))
     return np.asarray(errors)

@@ -66,7 +66,9 @@ def render(placements, camera_matrix=None):
 def run(image, boxes, intrinsics=None, oracle=None):
     """The pipeline's FrameResult and the oracle (told each crop's focal length in crop px)."""
     oracle = oracle or DotOracle()
-    pipeline = StarMapPipeline(oracle, DecodeConfig())
+    # the closed-form depth fit: this oracle's depth is exact and its peaks sit on grid cells, the opposite of a
+    # trained network's errors, for which the refinement down-weights depth
+    pipeline = StarMapPipeline(oracle, DecodeConfig(depth_weight=1.0))
     transforms = pipeline.prepare_crops(image, boxes, intrinsics=intrinsics).transforms
     oracle.crop_focals = [WIDE.fx * oracle.spec.input_size / t.side for t in transforms]
     frame = pipeline.process(image, boxes, intrinsics=intrinsics)

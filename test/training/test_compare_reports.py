@@ -72,3 +72,23 @@ def test_cli_pools_reports_and_writes_the_table(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "| test | 2 | 0.500 | 1.000 | +50.0 |" in text and "| realmesh | 2 | 0.000 | 0.500 | +50.0 |" in text
     assert out.read_text(encoding="utf-8") == text
+
+
+def _data(folder, data):
+    (folder / "report.json").write_text(json.dumps({"data": data}))
+    return folder
+
+
+def test_a_split_of_two_data_folders_gets_a_row_each(tmp_path, capsys):
+    # the same split name and image names in two caches: pooled, they must not overwrite each other
+    base = [_data(_write(tmp_path / "a1", [10, 50]), "data/one"),
+            _data(_write(tmp_path / "a2", [10, 10, 50]), "data/two")]
+    cand = [_data(_write(tmp_path / "b1", [10, 10]), "data/one"),
+            _data(_write(tmp_path / "b2", [50, 10, 50]), "data/two")]
+    main(["--base", str(base[0]), "--base", str(base[1]), "--candidate", str(cand[0]), "--candidate", str(cand[1])])
+    rows = {line.split(" | ")[0][2:]: line.split(" | ")[1:4] for line in capsys.readouterr().out.splitlines()
+            if line.startswith("| test")}
+    assert rows == {"test (one)": ["2", "0.500", "1.000"], "test (two)": ["3", "0.667", "0.333"]}
+    with pytest.raises(SystemExit, match="two of the pooled reports"):  # one report pooled twice
+        main(["--base", str(base[0]), "--base", str(base[0]), "--candidate", str(cand[0]), "--candidate",
+              str(cand[0])])

@@ -19,6 +19,7 @@ from training.confidence_ablation import (
     flip_angle,
     jackknife_angles,
     main,
+    refine_angle,
     rotation_sigma,
 )
 
@@ -37,6 +38,14 @@ def test_exact_points_give_a_still_fit_and_noise_moves_it():
     largest, mean = jackknife_angles(canview, noisy, w)
     assert largest >= mean > 1e-4
     assert rotation_sigma(canview, view + 2 * (noisy - view), w) > rotation_sigma(canview, noisy, w) > 1e-4
+
+
+def test_refine_angle_is_zero_on_exact_points_and_grows_with_depth_noise():
+    canview, view, w, _ = _points()
+    assert refine_angle(canview, view, w) < 1e-8
+    noise = np.zeros_like(view)
+    noise[:, 2] = np.random.default_rng(2).normal(0, 0.05, len(view))
+    assert refine_angle(canview, view + 2 * noise, w) > refine_angle(canview, view + noise, w) > 1e-4
 
 
 def test_rotation_sigma_predicts_the_spread_of_the_fitted_rotation():

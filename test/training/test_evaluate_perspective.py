@@ -48,8 +48,8 @@ def runner(wide):
     return _runner(wide[2])
 
 
-def _facade_objects(runner, root, records, with_intrinsics: bool):
-    facade = StarMap.from_runner(runner, EvalConfig().decode_config())
+def _facade_objects(runner, root, records, with_intrinsics: bool, config=None):
+    facade = StarMap.from_runner(runner, config or EvalConfig().decode_config())
     found = []
     for record in records:
         image = load_rgb(os.path.join(root, record.image_path))
@@ -62,8 +62,11 @@ def _facade_objects(runner, root, records, with_intrinsics: bool):
 def test_wide_records_are_evaluated_through_the_nodes_perspective_crop(wide, runner):
     root, records, templates = wide
     assert all(r.perspective_crop for r in records)
-    figures = evaluate_records(runner, records, root, templates, EvalConfig(batch_size=1), progress=False)
-    expected = _facade_objects(runner, root, records, with_intrinsics=True)
+    # the closed-form depth fit: the ground-truth channels below have exact depth and grid-quantised peaks, the
+    # opposite of a trained network's errors, for which the refinement down-weights depth
+    config = EvalConfig(batch_size=1, depth_weight=1.0)
+    figures = evaluate_records(runner, records, root, templates, config, progress=False)
+    expected = _facade_objects(runner, root, records, with_intrinsics=True, config=config.decode_config())
     estimates = 0
     for record, figure, found in zip(records, figures, expected):
         assert figure["crop"] == "perspective" and figure["status"] == found.status

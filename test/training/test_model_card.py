@@ -53,3 +53,27 @@ def test_a_run_without_curriculum_is_described_as_such():
     assert model_card._curriculum_line(base).startswith("- No curriculum: every head")
     staged = model_card._curriculum_line({**base, "curriculum": "stages", "init_from": "r/last.pt", "start_stage": 3})
     assert "starting in stage 3; stage shares [0.2, 0.2, 0.6]" in staged
+
+
+def _manifest(train: int) -> dict:
+    return {"config": {"train": train, "val": 2, "test": 3, "novel": 1, "size": 64, "seed": 7, "image_format": "png",
+                       "seen_categories": ["car"], "novel_categories": ["boat"]},
+            "splits": {"train": {"samples": train}, "val": {"samples": 2}, "test": {"samples": 3},
+                       "novel": {"samples": 1}}}
+
+
+def test_the_data_section_comes_from_the_runs_record_not_an_evaluation_only_folder(tmp_path):
+    import json
+
+    data, run = tmp_path / "data", tmp_path / "run"
+    data.mkdir()
+    run.mkdir()
+    (data / "manifest.json").write_text(json.dumps(_manifest(0)))  # regenerated for evaluation only
+    with pytest.raises(SystemExit, match="--plan-only"):
+        model_card._data_lines(str(run), str(data))
+    (run / "data_manifest.json").write_text(json.dumps(_manifest(40)))
+    lines = model_card._data_lines(str(run), str(data))
+    assert "--train 40 --val 2" in lines[0] and "train 40, val 2, test 3, novel 1" in lines[1]
+    (run / "data_manifest.json").unlink()
+    (data / "manifest.json").write_text(json.dumps(_manifest(12)))  # the training data itself is here
+    assert "--train 12 " in model_card._data_lines(str(run), str(data))[0]

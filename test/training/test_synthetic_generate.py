@@ -100,3 +100,18 @@ def test_contact_sheet_draws_the_cache(cache, tmp_path):
     assert sheet_main(["--cache", str(cache), "--out", str(out), "--n", "4", "--tile", "64"]) == 0
     assert cv2.imread(str(out)).shape == (64, 4 * 64, 3)
     assert sheet_main(["--cache", str(Path(tmp_path) / "missing"), "--out", str(out)]) == 2
+
+
+def test_plan_only_writes_the_manifest_without_rendering(tmp_path):
+    out, plan = tmp_path / "cache", tmp_path / "plan.json"
+    args = ["--out", str(out), "--train", "3", "--val", "1", "--test", "2", "--novel", "1", "--size", "64",
+            "--seed", "3", "--workers", "0", "--quiet"]
+    assert main(args + ["--plan-only", str(plan)]) == 0
+    assert not out.exists()
+    planned = json.loads(plan.read_text())
+    assert main(args) == 0
+    made = json.loads((out / "manifest.json").read_text())
+    assert planned["planned"] and planned["config"] == made["config"]
+    assert planned["config_counts"] == made["config_counts"]
+    samples = {k: v["samples"] for k, v in made["splits"].items()}
+    assert {k: v["samples"] for k, v in planned["splits"].items()} == samples

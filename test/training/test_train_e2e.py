@@ -85,7 +85,12 @@ def cache(tmp_path_factory) -> str:
 
 def test_train_export_evaluate(cache, tmp_path):
     run = str(tmp_path / "run")
+    manifest = {"config": {"train": 24, "seed": 5}, "splits": {"train": {"samples": 24}}}
+    with open(os.path.join(cache, "manifest.json"), "w") as f:
+        json.dump(manifest, f)
     summary = train_main(_train_args(cache, run))
+    with open(os.path.join(run, "data_manifest.json")) as f:
+        assert json.load(f) == manifest  # the card describes the data from the run's copy
     assert summary["progress"]["step"] == 12 and summary["progress"]["stage"] == 3
     for name in ("config.json", "train_log.csv", "val_log.csv", "last.pt", "stage1.pt", "stage2.pt", "stage3.pt",
                  "summary.json"):

@@ -276,6 +276,18 @@ def generate_dataset(out, config: GenerateConfig, workers: int = 2, chunk: int =
     return manifest
 
 
+def planned_manifest(config: GenerateConfig) -> dict:
+    """What ``generate_dataset`` would write to manifest.json for ``config``, without rendering: the config, the
+    counts per split (``splits.<split>.samples``) and the real models per file, marked ``"planned": true`` (the
+    per-split summary figures need the renders). A training run's record keeps it (``training.model_card``)."""
+    counts = config.file_counts()
+    manifest = {"config": config.to_json(), "config_counts": counts, "planned": True,
+                "splits": {split: {"samples": n} for split, n in counts.items()}}
+    if config.real_meshes is not None:
+        manifest["real_models"] = {s: [m.id for m in ms] for s, (ms, _) in config.real_blocks().items()}
+    return manifest
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -306,6 +318,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--overwrite", action="store_true",
                         help="regenerate even if --out holds a cache made with other arguments")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    parser.add_argument("--plan-only", metavar="FILE", default=None,
+                        help="render nothing: write the manifest this command would produce (config, counts, real "
+                             "models) to FILE, e.g. a training run's data record")
     return parser
 
 
@@ -318,6 +333,9 @@ def main(argv=None) -> int:
                                 tuple(args.wide_span), args.dense, args.real_meshes, args.real_split,
                                 args.real_views, args.real_val_views,
                                 None if args.real_sources is None else tuple(args.real_sources.split(",")))
+        if args.plan_only:
+            Path(args.plan_only).write_text(json.dumps(planned_manifest(config), indent=1) + "\n", encoding="utf-8")
+            return 0
         manifest = generate_dataset(args.out, config, args.workers, args.chunk, args.overwrite,
                                     progress=not args.quiet)
     except ValueError as exc:
