@@ -34,7 +34,7 @@ import numpy as np
 from starmap_ros.core.boxes import Boxes, box_drop_reasons, validate_boxes
 from starmap_ros.core.crop import CropMap, crop_transform_for_box
 from starmap_ros.core.decode import Keypoints, decode_batch
-from starmap_ros.core.depth_refine import DEPTH_WEIGHT, REFINE_MAX_DEG
+from starmap_ros.core.depth_refine import DEPTH_WEIGHT, REFINE_MAX_DEG, check_refine_settings
 from starmap_ros.core.geometry import quaternion_from_matrix, view_to_optical
 from starmap_ros.core.intrinsics import PinholeIntrinsics
 from starmap_ros.core.keypoint_ids import Template, assign_keypoint_ids, nearest_template_points, templates_from_json
@@ -96,10 +96,6 @@ class DecodeConfig:
             (np.isfinite(self.min_box_size) and self.min_box_size >= 0, "min_box_size must be >= 0 pixels"),
             (int(self.min_keypoints) >= 3, "min_keypoints must be >= 3 (a rotation needs three points)"),
             (self.solver in METHODS, f"solver must be one of {METHODS}"),
-            (np.isfinite(self.depth_weight) and 0.0 < self.depth_weight <= 1.0,
-             "depth_weight must be in (0, 1] (1: the closed-form depth fit)"),
-            (np.isfinite(self.refine_max_deg) and 0.0 <= self.refine_max_deg <= 180.0,
-             "refine_max_deg must be in [0, 180] degrees (0: no refinement)"),
             (self.keypoint_id_max_distance is None or self.keypoint_id_max_distance > 0,
              "keypoint_id_max_distance must be > 0 canonical units or None (no cut-off)"),
             (self.max_peaks is None or int(self.max_peaks) >= 1,
@@ -108,6 +104,10 @@ class DecodeConfig:
         for ok, message in checks:
             if not ok:
                 raise ValueError(f"DecodeConfig: {message}; got {self}")
+        try:
+            check_refine_settings(self.depth_weight, self.refine_max_deg)
+        except ValueError as error:
+            raise ValueError(f"DecodeConfig: {error}; got {self}") from None
 
     def with_changes(self, **changes) -> DecodeConfig:
         """A validated copy with some fields changed (raises ValueError naming the bad one)."""
