@@ -47,7 +47,7 @@ def segment_sums(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
 
 def skew_rows(v: np.ndarray) -> np.ndarray:
     """(N, 3) vectors -> (N, 3, 3) cross-product matrices."""
-    # filled in place rather than stacked: this runs in every Gauss-Newton step of both solvers
+    # filled in place rather than stacked: this runs in every step of the pnp fit and every rotation update
     out = np.zeros((len(v), 3, 3))
     out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
     out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
