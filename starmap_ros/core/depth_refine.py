@@ -168,12 +168,22 @@ def refine_similarity(canview: np.ndarray, points: np.ndarray, weights: np.ndarr
     owner = np.repeat(np.arange(len(counts)), counts)
     w = weights / segment_sums(weights, starts)[owner]
     mu_q, mu_p = segment_sums(canview * w[:, None], starts), segment_sums(points * w[:, None], starts)
-    refined = np.zeros(len(counts), dtype=bool)
-    if depth_weight < 1.0 and max_deg > 0.0 and len(counts):
-        q_c, p_c = canview - mu_q[owner], points - mu_p[owner]
-        moments = (segment_sums(np.einsum("n,ni,nj->nij", w, q_c, q_c), starts),
-                   segment_sums(np.einsum("n,ni,nj->nij", w, p_c, q_c), starts),
-                   segment_sums(w[:, None] * p_c**2, starts))
+    q_c, p_c = canview - mu_q[owner], points - mu_p[owner]
+    moments = (segment_sums(np.einsum("n,ni,nj->nij", w, q_c, q_c), starts),
+               segment_sums(np.einsum("n,ni,nj->nij", w, p_c, q_c), starts),
+               segment_sums(w[:, None] * p_c**2, starts))
+    return refine_from_moments(moments, mu_q, mu_p, rotation, scale, depth_weight, max_deg)
+
+
+def refine_from_moments(moments, mu_q: np.ndarray, mu_p: np.ndarray, rotation: np.ndarray, scale: np.ndarray,
+                        depth_weight: float = DEPTH_WEIGHT, max_deg: float = REFINE_MAX_DEG
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``refine_similarity`` from the objects' weighted moments, for a caller that has them already (the closed-
+    form solve): moments = (Q (M, 3, 3) = sum w q q^T, C (M, 3, 3) = sum w p q^T, P2 (M, 3) = sum w p_l^2 per axis),
+    centred, weights normalised per object; mu_q, mu_p (M, 3): the weighted centroids."""
+    check_refine_settings(depth_weight, max_deg)
+    refined = np.zeros(len(scale), dtype=bool)
+    if depth_weight < 1.0 and max_deg > 0.0 and len(scale):
         new_rotation, new_scale = _levenberg_marquardt(moments, rotation, np.asarray(scale, dtype=np.float64),
                                                        depth_weight)
         refined = (rotation_angles(new_rotation, rotation) <= np.deg2rad(max_deg)) & (new_scale > 0)

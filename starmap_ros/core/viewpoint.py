@@ -24,7 +24,7 @@ from .depth_refine import (
     REFINE_MAX_DEG,
     check_refine_settings,
     exp_so3_batch,
-    refine_similarity,
+    refine_from_moments,
     segment_sums,
     skew_rows,
 )
@@ -162,11 +162,11 @@ def _solve_depth_batch(canview: np.ndarray, points: np.ndarray, weights: np.ndar
     degenerate = (var_q <= 1e-18) | (eig_q[:, 1] <= 1e-14 * np.maximum(eig_q[:, 2], 1e-300))
     solved = ~degenerate
     translation = mu_p - scale[:, None] * np.einsum("mij,mj->mi", rotation, mu_q)
-    if solved.any():
-        keep = solved[owner]
-        rotation[solved], scale[solved], translation[solved], _ = refine_similarity(
-            canview[keep], points[keep], weights[keep], counts[solved], rotation[solved], scale[solved],
-            depth_weight, refine_max_deg)
+    if solved.any():  # the refinement starts from the moments the closed-form fit already has
+        p2 = segment_sums(w[:, None] * p_c**2, starts)
+        moments = (cov_q[solved], cov[solved], p2[solved])
+        rotation[solved], scale[solved], translation[solved], _ = refine_from_moments(
+            moments, mu_q[solved], mu_p[solved], rotation[solved], scale[solved], depth_weight, refine_max_deg)
     fitted = scale[owner, None] * np.einsum("nij,nj->ni", rotation[owner], canview) + translation[owner]
     rms = np.sqrt(segment_sums(w * np.sum((points - fitted) ** 2, axis=1), starts))
     return [None if degenerate[m] else
