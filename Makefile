@@ -105,12 +105,18 @@ CAMPAIGN7_RUN ?= runs/lite0_d5_192
 CAMPAIGN7_MINUTES ?= 80
 CAMPAIGN8_RUN ?= runs/lite0_d6b_192
 CAMPAIGN8_MINUTES ?= 80
+## campaign-finetune224: an eighth link, the recipe at a 224 px crop (preset lite0_224, 56 x 56 output) for 75 min
+## from the seventh run's weights (make campaign-import's checkpoint of it): run once (2026-12-22), within its noise
+## of the seventh on every held-out split at 1.2x its cost per crop, so not shipped (docs/ablation.md, "A 224 px link").
+CAMPAIGN224_FLAGS := --preset lite0_224
+CAMPAIGN9_RUN ?= runs/lite0_d7_224
+CAMPAIGN9_MINUTES ?= 75
 # alone, campaign-continue repeats the last link; give all three to add a new one
 CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
 CONTINUE_TO ?= $(CAMPAIGN5_RUN)
 CONTINUE_MINUTES ?= $(CAMPAIGN5_MINUTES)
 .PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4 campaign-finetune5 \
-	campaign-finetune192 campaign-finetune192b
+	campaign-finetune192 campaign-finetune192b campaign-finetune224
 ## CONTINUE_EXTRA: more training.train flags for the link (the later ones win), e.g. --preset lite0_192 to
 ## fine-tune at a 192 px crop from a lite0_128 run.
 CONTINUE_EXTRA ?=
@@ -132,6 +138,9 @@ campaign-finetune192:
 campaign-finetune192b:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN7_RUN) CONTINUE_TO=$(CAMPAIGN8_RUN) \
 		CONTINUE_MINUTES=$(CAMPAIGN8_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN192_FLAGS)"
+campaign-finetune224:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN8_RUN) CONTINUE_TO=$(CAMPAIGN9_RUN) \
+		CONTINUE_MINUTES=$(CAMPAIGN9_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS)"
 
 ## make campaign-import: the shipped model's weights back as its run's checkpoint ($(RUN)/last.pt, with the
 ## config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of

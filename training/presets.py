@@ -14,8 +14,10 @@ Presets (parameters and GFLOP per crop, counted by ``python -m training.presets`
 - ``tiny``: 1 stack x 16 features, depth 2, 64 -> 16; for tests only.
 - ``lite0_128``: pretrained Lite0 encoder, SimpleBaseline decoder (128, 64, 64) with stride-16/8/4 skips,
   128 -> 32; the stem and first two MBConv stages train at 0.1 x the learning rate.
-- ``lite0_192``: the same at 192 -> 48 (2.25 x lite0_128's FLOP: the largest crop within issue 15's 4 x latency
-  limit; fine-tunes from a lite0_128 run with ``training.train --init-from``).
+- ``lite0_192``: the same at 192 -> 48 (2.25 x lite0_128's FLOP; fine-tunes from a lite0_128 run with
+  ``training.train --init-from``).
+- ``lite0_224``: the same at 224 -> 56 (3.06 x lite0_128's FLOP; fine-tunes from a lite0_192 run). A trained one cost
+  3.18 x cpu_small per crop on the 2-core machine, inside issue 15's 4 x limit (docs/ablation.md, "A 224 px link").
 - ``lite0_256``: the same at 256 -> 64.
 """
 
@@ -38,6 +40,7 @@ PRESETS: dict[str, ModelConfig] = {
     "tiny": HourglassConfig(num_stacks=1, features=16, modules_per_level=1, depth=2, input_size=64, output_size=16),
     "lite0_128": Lite0Config(input_size=128, output_size=32),
     "lite0_192": Lite0Config(input_size=192, output_size=48),
+    "lite0_224": Lite0Config(input_size=224, output_size=56),
     "lite0_256": Lite0Config(input_size=256, output_size=64),
 }
 

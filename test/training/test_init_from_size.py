@@ -44,4 +44,5 @@ def test_resume_and_other_networks_are_refused(tmp_path):
     with pytest.raises(ValueError, match="is not preset 'wider'"):
         load_weights(build_model(wider), path, "--init-from", wider, "wider")
     assert same_but_size(get_preset("lite0_128"), get_preset("lite0_192"))
+    assert same_but_size(get_preset("lite0_192"), get_preset("lite0_224"))
     assert not same_but_size(get_preset("lite0_128"), get_preset("cpu_small"))
