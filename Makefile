@@ -107,7 +107,7 @@ CAMPAIGN8_RUN ?= runs/lite0_d6b_192
 CAMPAIGN8_MINUTES ?= 80
 ## campaign-finetune224: an eighth link, the recipe at a 224 px crop (preset lite0_224, 56 x 56 output) for 75 min
 ## from the seventh run's weights (make campaign-import's checkpoint of it): run once (2026-12-22), within its noise
-## of the seventh on every held-out split at 1.2x its cost per crop, so not shipped (docs/ablation.md, "A 224 px link").
+## of the seventh on every held-out split at 1.29x its cost per crop, so not shipped (docs/ablation.md, "A 224 px link").
 CAMPAIGN224_FLAGS := --preset lite0_224
 CAMPAIGN9_RUN ?= runs/lite0_d7_224
 CAMPAIGN9_MINUTES ?= 75
