@@ -18,8 +18,9 @@ axis). Without a ``calib`` split both are cross-fitted (``--cross-fit K``, defau
 in-sample ones, which are more extreme than any new object's and would make the calibration over-confident.
 ``train`` / ``calib`` objects of a ``group`` in ``UNSEEN_GROUPS`` (novel: categories the network never
 trained on) stay out of those fits: with the category prior they set the model's ``unseen_category_offset``,
-the logit offset that calibrates a category the fit never saw (a 1-D fit after the rest; without such objects
-it is 0, the average prior), and the test report scores such groups also with offsets fitted leaving the
+the logit offset that calibrates a category the fit never saw (a 1-D fit after the rest, on the logit of the
+isotonic table's output: ``unseen_offset_after_table``, since the table saw seen categories only; without such
+objects it is 0, the average prior), and the test report scores such groups also with offsets fitted leaving the
 scored category out (``leave_one_category_out``), since the shipped offset saw the held-out objects' categories.
 Metrics on ``test`` (else ``calib``, else ``train``; the report says which): expected calibration error over
 equal-count bins, AUROC (rank-based, ties at mid-rank), Acc@pi/6 of the most confident fraction of objects.
@@ -317,14 +318,23 @@ def base_logits(model: ConfidenceModel, features) -> np.ndarray:
     return ((model.impute(features) - model.mean) / model.std) @ model.weights + model.bias
 
 
+def unseen_probability(model: ConfidenceModel, logits, offset) -> np.ndarray:
+    """The model's probability for objects of an unseen category at base logits (no offset; any shape) and
+    unseen offset(s) ``offset`` (broadcast against them), as ``ConfidenceModel.predict`` composes them:
+    sigmoid(logit(table(sigmoid(z))) + offset) when ``unseen_offset_after_table``, else table(sigmoid(z + offset))."""
+    if model.unseen_offset_after_table and len(model.isotonic_x):
+        return model.shift_calibrated(calibrated_probability(model, logits), offset)
+    return calibrated_probability(model, np.asarray(logits) + offset)
+
+
 def fit_unseen_offset(model: ConfidenceModel, features, labels, span: float = 6.0, steps: int = 601) -> float:
     """The logit offset b that calibrates objects of categories the fit never saw: the minimum over a grid in
-    [-span, span] of the Brier score of the model's calibrated probability (isotonic of sigmoid(z + b), z the
-    logit without offsets) against labels (N,) bool (Brier, not log loss: the isotonic table may give 0 or 1)."""
+    [-span, span] of the Brier score of the model's probability for them (``unseen_probability``; z the logit
+    without offsets) against labels (N,) bool (Brier, not log loss: the isotonic table may give 0 or 1)."""
     z = base_logits(model, features)
     y = np.asarray(labels, dtype=np.float64).reshape(-1)
     grid = np.linspace(-span, span, steps)
-    p = calibrated_probability(model, z[None, :] + grid[:, None])
+    p = unseen_probability(model, z[None, :], grid[:, None])
     return float(grid[np.argmin(np.mean((p - y) ** 2, axis=1))])
 
 
@@ -417,6 +427,8 @@ def fit_confidence_model(data: CalibrationData, l2: float = 1e-3, isotonic: bool
     if not offsets or len(unseen_fit.errors) == 0:
         return model
     info.update(n_unseen_fit=int(len(unseen_fit.errors)), unseen_fit_categories=sorted(set(unseen_fit.category)))
+    # the table is fitted on seen categories only: the unseen offset acts after it (ConfidenceModel docstring)
+    model = ConfidenceModel(**{**model.__dict__, "unseen_offset_after_table": True})
     offset = fit_unseen_offset(model, unseen_fit.features, unseen_fit.errors < max_error)
     return ConfidenceModel(**{**model.__dict__, "info": info, "unseen_category_offset": offset})
 
@@ -471,7 +483,7 @@ def loco_metrics(model: ConfidenceModel, held: CalibrationData, offsets: dict[st
     """ECE, AUROC and Acc at coverage of unseen-category objects with the leave-one-category-out offsets
     (objects of a category without one keep the model's offset), plus the offsets used."""
     offset = np.array([offsets.get(c, model.unseen_category_offset) for c in held.category])
-    p = calibrated_probability(model, base_logits(model, held.features) + offset)
+    p = unseen_probability(model, base_logits(model, held.features), offset)
     metrics = confidence_metrics(p, held.errors, model.max_error)
     return {k: metrics[k] for k in ("n", "positive_rate", "ece", "ece_noise_floor", "auroc", "acc_at_coverage")} | {
         "offsets": offsets}

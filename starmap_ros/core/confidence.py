@@ -32,6 +32,7 @@ __all__ = ["DEFAULT_MAX_ERROR", "FEATURE_NAMES", "IMPUTED_FEATURES", "Confidence
 FORMAT = "starmap_confidence"
 VERSION = 1
 DEFAULT_MAX_ERROR = math.pi / 6.0
+_LOGIT_EPS = 1e-6  # calibrated probabilities are clipped to [eps, 1 - eps] before an offset on their logit
 
 
 def sigmoid(z) -> np.ndarray:
@@ -58,8 +59,12 @@ class ConfidenceModel:
     max_error: radians, the error bound the probability refers to; category_offsets: category name -> logit
     offset (a per-category prior, centred: their count-weighted mean is 0); unseen_category_offset: the logit
     offset of a named category that ``category_offsets`` lacks (one the model never trained on: the fit measures
-    it on held-out categories, ``training.calibrate``; 0 = the average prior); info: fit metrics (not used to
-    predict)."""
+    it on held-out categories, ``training.calibrate``; 0 = the average prior); unseen_offset_after_table: where
+    that offset acts. False (files that lack the field): added to the logit before the isotonic table, like the
+    seen offsets. True (what ``training.calibrate`` fits now): added to the logit of the calibrated probability,
+    ``sigmoid(logit(table(sigmoid(z))) + offset)``: the table is fitted on seen categories, so a shift before it
+    would move unseen objects into regions only seen objects calibrated (its flat 0 at the bottom, say); info: fit
+    metrics (not used to predict)."""
 
     feature_names: tuple[str, ...]
     mean: np.ndarray
@@ -74,6 +79,7 @@ class ConfidenceModel:
     info: dict = field(default_factory=dict, compare=False)
     category_offsets: dict = field(default_factory=dict)
     unseen_category_offset: float = 0.0
+    unseen_offset_after_table: bool = False
 
     def __post_init__(self) -> None:
         f = len(self.feature_names)
@@ -86,6 +92,7 @@ class ConfidenceModel:
         object.__setattr__(self, "feature_names", tuple(str(n) for n in self.feature_names))
         object.__setattr__(self, "category_offsets", {str(k): float(v) for k, v in self.category_offsets.items()})
         object.__setattr__(self, "unseen_category_offset", float(self.unseen_category_offset))
+        object.__setattr__(self, "unseen_offset_after_table", bool(self.unseen_offset_after_table))
         problems = [
             (all(arrays[k].shape == (f,) for k in ("mean", "std", "weights")),
              f"mean, std and weights must each have {f} values (one per feature)"),
@@ -151,6 +158,14 @@ class ConfidenceModel:
             raise ValueError(f"ConfidenceModel: {len(names)} categories for {n} objects")
         return np.array([self.category_offset(c) for c in names])
 
+    def _is_unseen(self, categories, n: int) -> np.ndarray:
+        """(n,) bool: the named categories that get ``unseen_category_offset`` (``offsets``)."""
+        if categories is None:
+            return np.zeros(n, bool)
+        names = [categories] if isinstance(categories, str) else list(categories)
+        return np.array([c is not None and str(c) != "" and str(c) not in self.category_offsets for c in names],
+                        dtype=bool).reshape(-1)
+
     def category_offset(self, category: str | None) -> float:
         """The logit offset of one category name (``offsets``)."""
         if category is None or str(category) == "":
@@ -172,10 +187,32 @@ class ConfidenceModel:
         """Probability in [0, 1] that the rotation error is below ``max_error``: a float for (F,) features,
         (N,) for (N, F); categories as for ``logistic_probability``. NaN where a feature is not finite (except
         the ``IMPUTED_FEATURES``: ``impute``)."""
-        p = np.asarray(self.logistic_probability(features, categories), dtype=np.float64)
-        if len(self.isotonic_x):
-            p = np.where(np.isfinite(p), np.interp(p, self.isotonic_x, self.isotonic_y), np.nan)
-        return float(p) if p.ndim == 0 else p
+        after = self.unseen_offset_after_table and len(self.isotonic_x) and categories is not None
+        if not after:
+            p = np.asarray(self.logistic_probability(features, categories), dtype=np.float64)
+            p = self.calibrate(p)
+            return float(p) if p.ndim == 0 else p
+        x = self._check(features)
+        z = np.atleast_1d(((x - self.mean) / self.std) @ self.weights + self.bias)
+        unseen = self._is_unseen(categories, len(z))
+        seen_offsets = np.where(unseen, 0.0, np.reshape(self.offsets(categories, len(z)), len(z)))
+        p = self.calibrate(sigmoid(z + seen_offsets))
+        p[unseen] = self.shift_calibrated(p[unseen], self.unseen_category_offset)
+        return float(p[0]) if np.ndim(x) == 1 else p
+
+    def calibrate(self, probabilities) -> np.ndarray:
+        """The isotonic table (if any) applied to logistic probabilities, any shape; NaN stays NaN."""
+        p = np.asarray(probabilities, dtype=np.float64)
+        if not len(self.isotonic_x):
+            return p
+        return np.where(np.isfinite(p), np.interp(p, self.isotonic_x, self.isotonic_y), np.nan)
+
+    @staticmethod
+    def shift_calibrated(probabilities, offset) -> np.ndarray:
+        """sigmoid(logit(p) + offset) of calibrated probabilities p, any shape (p clipped to [1e-6, 1 - 1e-6]
+        first: the table's 0 and 1 stay near them)."""
+        p = np.clip(np.asarray(probabilities, dtype=np.float64), _LOGIT_EPS, 1.0 - _LOGIT_EPS)
+        return sigmoid(np.log(p) - np.log1p(-p) + offset)
 
     def rotation_covariance(self, probability: float) -> np.ndarray:
         """Rotation covariance (3, 3), rad^2, optical-frame axes, at a calibrated probability (clamped to the
@@ -201,7 +238,8 @@ class ConfidenceModel:
                 "standardize": {"mean": self.mean.tolist(), "std": self.std.tolist()},
                 "logistic": {"weights": self.weights.tolist(), "bias": self.bias,
                              "category_offsets": dict(sorted(self.category_offsets.items())),
-                             "unseen_category_offset": self.unseen_category_offset},
+                             "unseen_category_offset": self.unseen_category_offset,
+                             "unseen_offset_after_table": self.unseen_offset_after_table},
                 "isotonic": {"x": self.isotonic_x.tolist(), "y": self.isotonic_y.tolist()},
                 "covariance": {"confidence": self.covariance_confidence.tolist(),
                                "matrices": self.covariance_matrices.tolist()},
@@ -225,7 +263,8 @@ class ConfidenceModel:
                        obj["covariance"]["matrices"], obj.get("isotonic", {}).get("x", []),
                        obj.get("isotonic", {}).get("y", []), float(obj.get("max_error_rad", DEFAULT_MAX_ERROR)),
                        dict(obj.get("info", {})), dict(obj["logistic"].get("category_offsets", {})),
-                       float(obj["logistic"].get("unseen_category_offset", 0.0)))
+                       float(obj["logistic"].get("unseen_category_offset", 0.0)),
+                       bool(obj["logistic"].get("unseen_offset_after_table", False)))
         except (KeyError, TypeError) as error:
             raise ValueError(f"confidence model JSON is missing or mistypes a field: {error}") from error
 

@@ -312,3 +312,27 @@ def test_cli_refuses_a_negative_fold_count(tmp_path, capsys):
     with pytest.raises(SystemExit):
         cal.main(["--features", str(tmp_path / "f.npz"), "--out", str(tmp_path / "m.json"), "--cross-fit", "-1"])
     assert "--cross-fit must be >= 0" in capsys.readouterr().err
+
+
+def test_the_unseen_offset_acts_after_the_table_and_old_files_keep_it_before():
+    """An isotonic table that is 0 below p = 0.3 (fitted on seen categories): with the offset before the table an
+    unseen object at the seen objects' p = 0.5 is pushed into that flat 0; after the table it keeps a probability
+    on the table's logit scale. Seen categories and files without the field are unchanged."""
+    common = dict(isotonic_x=[0.0, 0.3, 1.0], isotonic_y=[0.0, 0.0, 1.0], category_offsets={"car": 0.0},
+                  unseen_category_offset=-2.0)
+    before = ConfidenceModel(FEATURE_NAMES, np.zeros(F), np.ones(F), np.zeros(F), 0.0, [0.5], [np.eye(3)], **common)
+    after = ConfidenceModel(**{**before.__dict__, "unseen_offset_after_table": True})
+    x = np.zeros(F)  # logit 0: p = 0.5, table(0.5) = 2 / 7
+    table = (0.5 - 0.3) / 0.7
+    assert before.predict(x, "boat") == 0.0  # sigmoid(-2) = 0.12 < 0.3
+    assert after.predict(x, "boat") == pytest.approx(1.0 / (1.0 + math.exp(-(math.log(table / (1 - table)) - 2.0))))
+    assert after.predict(x, "car") == before.predict(x, "car") == pytest.approx(table)
+    assert after.predict(x) == before.predict(x) == pytest.approx(table)
+    batch = after.predict(np.zeros((3, F)), ["boat", "car", ""])
+    np.testing.assert_allclose(batch, [after.predict(x, "boat"), table, table])
+    assert cal.unseen_probability(after, np.zeros(1), -2.0)[0] == pytest.approx(after.predict(x, "boat"))
+    assert cal.unseen_probability(before, np.zeros(1), -2.0)[0] == 0.0
+    obj = after.to_json()
+    assert ConfidenceModel.from_json(json.loads(json.dumps(obj))) == after
+    del obj["logistic"]["unseen_offset_after_table"]
+    assert ConfidenceModel.from_json(obj) == before
