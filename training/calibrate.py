@@ -340,8 +340,7 @@ def fit_unseen_offset(model: ConfidenceModel, features, labels, span: float = 6.
 
 def calibrated_probability(model: ConfidenceModel, logits) -> np.ndarray:
     """The model's isotonic calibration (if any) of sigmoid(logits), any shape."""
-    p = sigmoid(logits)
-    return np.interp(p, model.isotonic_x, model.isotonic_y) if len(model.isotonic_x) else p
+    return model.calibrate(sigmoid(logits))
 
 
 def leave_one_category_out_offsets(model: ConfidenceModel, unseen: CalibrationData) -> dict[str, float]:

@@ -309,7 +309,8 @@ def confidence_card_lines(path: str) -> list[str]:
             "x % keeps the x % most confident objects; the last column scores the same "
             "confidence against the plain geodesic error. Novel rows: a category the network never trained on gets "
             "the unseen-category logit offset, fitted on other held-out renders of the novel categories "
-            "(`make confidence`) and added to the logit of the isotonic table's output; the row \"each category's offset fitted without it\" scores each novel category "
+            "(`make confidence`) and added to the logit of the isotonic table's output; the row \"each "
+            "category's offset fitted without it\" scores each novel category "
             "with the offset fitted on the others only, the figure for a category never seen at all.", "",
             *markdown_table(header, rows)]
 

@@ -159,18 +159,20 @@ class ConfidenceModel:
         return np.array([self.category_offset(c) for c in names])
 
     def _is_unseen(self, categories, n: int) -> np.ndarray:
-        """(n,) bool: the named categories that get ``unseen_category_offset`` (``offsets``)."""
+        """(n,) bool: the objects whose category gets ``unseen_category_offset`` (``offsets``)."""
         if categories is None:
             return np.zeros(n, bool)
         names = [categories] if isinstance(categories, str) else list(categories)
-        return np.array([c is not None and str(c) != "" and str(c) not in self.category_offsets for c in names],
-                        dtype=bool).reshape(-1)
+        return np.array([self._unseen_name(c) for c in names], dtype=bool).reshape(-1)
+
+    def _unseen_name(self, category: str | None) -> bool:
+        return category is not None and str(category) != "" and str(category) not in self.category_offsets
 
     def category_offset(self, category: str | None) -> float:
         """The logit offset of one category name (``offsets``)."""
-        if category is None or str(category) == "":
-            return 0.0
-        return self.category_offsets.get(str(category), self.unseen_category_offset)
+        if self._unseen_name(category):
+            return self.unseen_category_offset
+        return 0.0 if category is None else self.category_offsets.get(str(category), 0.0)
 
     def logistic_probability(self, features, categories=None) -> np.ndarray | float:
         """The uncalibrated logistic probability, (N,) or a float; NaN where a feature is not finite (except
