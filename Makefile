@@ -72,10 +72,12 @@ CAMPAIGN2_FLAGS := --preset lite0_128 --batch-size 16 --workers 1 --threads 2 --
 	--dense-targets on --curriculum none --channels-last --image-cache memmap \
 	--val-samples 300 --val-every 800 --no-progress
 .PHONY: campaign-data-dense campaign-finetune
+# the train / val records' flags, shared with the GPU link (make gpu-pack), which generates no test / novel split
+CAMPAIGN_DENSE_GEN_FLAGS := --train 20000 --val 500 --size 256 --seed 0 --dense --real-meshes data/meshes \
+	--real-split train --real-views 40 --real-val-views 2 --real-sources torcs,redeclipse,morse,flightgear_ai,flightgear_base
 campaign-data-dense: venv
-	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_DENSE_DATA) --train 20000 --val 500 --test 1000 \
-		--novel 1000 --size 256 --seed 0 --workers 2 --dense --real-meshes data/meshes --real-split train \
-		--real-views 40 --real-val-views 2 --real-sources torcs,redeclipse,morse,flightgear_ai,flightgear_base --quiet
+	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_DENSE_DATA) $(CAMPAIGN_DENSE_GEN_FLAGS) --test 1000 \
+		--novel 1000 --workers 2 --quiet
 	$(PY) -m training.cache_memmap --data $(CAMPAIGN_DENSE_DATA) --splits train val
 campaign-finetune: campaign-data-dense
 	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CAMPAIGN2_RUN) $(CAMPAIGN2_FLAGS) \
@@ -153,6 +155,24 @@ IMPORT_MODEL ?= $(MODEL)
 campaign-import: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/val.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
 	$(PY) -m training.onnx_import --model $(IMPORT_MODEL) --data $(CAMPAIGN_DENSE_DATA) --samples 64 --out $(IMPORT_OUT)/last.pt
+
+## make gpu-pack / gpu-import: a link of the chain on a GPU when one is lent (issue 15, point 5). gpu-pack writes
+## gpu_pack/ (ignored; about 21 MiB: GPU_FROM's weights without the optimiser, the train-split meshes, the
+## Makefile's data and training flags): carry it to the device and run training/gpu_link.sh there (its header
+## says how; one 10-minute command). gpu-import makes GPU_RUN from the files that came back (GPU_RESULTS); then
+## evaluate GPU_RUN/model.onnx like any candidate (docs/ablation.md). The recipe is the chain's at a 4x batch.
+GPU_FROM ?= $(CAMPAIGN9_RUN)
+GPU_RUN ?= runs/lite0_g1_224
+GPU_RESULTS ?=
+GPU_FLAGS := $(CAMPAIGN2_FLAGS) --preset lite0_224 --batch-size 64 --workers 12 --threads 2 --image-cache off \
+	--val-every 1000 --checkpoint-minutes 2
+.PHONY: gpu-pack gpu-import
+gpu-pack: venv
+	$(PY) -m training.gpu_pack pack --checkpoint $(GPU_FROM)/last.pt --meshes data/meshes --data $(CAMPAIGN_DENSE_DATA) \
+		--generate-flags "$(CAMPAIGN_DENSE_GEN_FLAGS)" --train-flags "$(GPU_FLAGS)" --out gpu_pack
+gpu-import: venv
+	@test -n "$(GPU_RESULTS)" || { echo "give GPU_RESULTS=<the device run's files_at folder>"; exit 2; }
+	$(PY) -m training.gpu_pack import --results $(GPU_RESULTS) --pack gpu_pack --out $(GPU_RUN)
 
 ## make campaign-classifier / classifier-eval: the paper's peer baseline (direct viewpoint classifier) on the same
 ## Lite0 encoder, data, batch, optimiser, schedule and wall-clock budget as campaign-train; its rows join the table.

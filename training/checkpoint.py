@@ -80,6 +80,6 @@ def load_checkpoint(path: str, map_location: str | torch.device = "cpu") -> dict
 
 def model_from_checkpoint(checkpoint: dict[str, Any]) -> nn.Module:
     """The network built from the checkpoint's ``model_config``, with its weights, in eval mode."""
-    model = build_model(config_from_dict(checkpoint["model_config"]))
+    model = build_model(config_from_dict(checkpoint["model_config"]), weights_follow=True)
     model.load_state_dict(checkpoint["model"])
     return model.eval()

@@ -23,6 +23,7 @@ by ``training.train_classifier``, scored by ``training.evaluate_classifier``, an
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -52,11 +53,21 @@ def _family(name: str) -> tuple[type, type[nn.Module]]:
         raise ValueError(f"unknown network {name!r}; known networks: {sorted(NETWORKS)}") from None
 
 
-def build_model(config: ModelConfig) -> nn.Module:
-    """A freshly initialised network of ``config``'s family (weights drawn from torch's global generator)."""
+def build_model(config: ModelConfig, *, weights_follow: bool = False) -> nn.Module:
+    """A freshly initialised network of ``config``'s family (weights drawn from torch's global generator).
+
+    ``weights_follow``: the caller loads every weight next (a checkpoint, ``--init-from``, ``--resume``), so a
+    ``pretrained`` encoder is not read from its package, which then need not be installed (a GPU machine that
+    cannot install it, ``training/gpu_link.sh``); the module's ``.config`` still says ``pretrained`` (where its
+    weights descend from) and the random draws are the same.
+    """
     config_class, module_class = _family(getattr(config, "network", ""))
     if not isinstance(config, config_class):
         raise TypeError(f"build_model: expected a {config_class.__name__}, got {type(config).__name__}")
+    if weights_follow and getattr(config, "pretrained", False):
+        module = module_class(dataclasses.replace(config, pretrained=False))
+        module.config = config
+        return module
     return module_class(config)
 
 

@@ -297,7 +297,7 @@ def build_run(args: argparse.Namespace, ddp: Distributed, device: torch.device) 
     if device.type == "cuda":
         torch.backends.cudnn.benchmark = True  # fixed input size: let cuDNN pick the fastest kernels
     torch.manual_seed(args.seed)
-    bare = build_model(config).to(device)
+    bare = build_model(config, weights_follow=bool(args.init_from or args.resume)).to(device)
     if args.freeze_bn:
         freeze_bn_statistics(bare)
     if args.channels_last:
