@@ -107,18 +107,21 @@ CAMPAIGN7_RUN ?= runs/lite0_d5_192
 CAMPAIGN7_MINUTES ?= 80
 CAMPAIGN8_RUN ?= runs/lite0_d6b_192
 CAMPAIGN8_MINUTES ?= 80
-## campaign-finetune224: an eighth link, the recipe at a 224 px crop (preset lite0_224, 56 x 56 output) for 75 min
-## from the seventh run's weights (make campaign-import's checkpoint of it): run once (2026-12-22), within its noise
-## of the seventh on every held-out split at 1.29x its cost per crop, so not shipped (docs/ablation.md, "A 224 px link").
+## campaign-finetune224 / campaign-finetune224b: the shipped chain's eighth and ninth runs, the recipe at a 224 px
+## crop (preset lite0_224, 56 x 56 output): 75 min from the seventh run's weights (make campaign-import's checkpoint
+## of it), then 80 min more from the eighth's. The eighth alone was within its noise of the seventh on every held-out
+## split; the ninth is the shipped model (docs/ablation.md, "A 224 px link", "The 224 px chain ships").
 CAMPAIGN224_FLAGS := --preset lite0_224
 CAMPAIGN9_RUN ?= runs/lite0_d7_224
 CAMPAIGN9_MINUTES ?= 75
+CAMPAIGN10_RUN ?= runs/lite0_d8_224
+CAMPAIGN10_MINUTES ?= 80
 # alone, campaign-continue repeats the last link; give all three to add a new one
 CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
 CONTINUE_TO ?= $(CAMPAIGN5_RUN)
 CONTINUE_MINUTES ?= $(CAMPAIGN5_MINUTES)
 .PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4 campaign-finetune5 \
-	campaign-finetune192 campaign-finetune192b campaign-finetune224
+	campaign-finetune192 campaign-finetune192b campaign-finetune224 campaign-finetune224b
 ## CONTINUE_EXTRA: more training.train flags for the link (the later ones win), e.g. --preset lite0_192 to
 ## fine-tune at a 192 px crop from a lite0_128 run.
 CONTINUE_EXTRA ?=
@@ -143,12 +146,16 @@ campaign-finetune192b:
 campaign-finetune224:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN8_RUN) CONTINUE_TO=$(CAMPAIGN9_RUN) \
 		CONTINUE_MINUTES=$(CAMPAIGN9_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS)"
+campaign-finetune224b:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN9_RUN) CONTINUE_TO=$(CAMPAIGN10_RUN) \
+		CONTINUE_MINUTES=$(CAMPAIGN10_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS)"
 
 ## make campaign-import: the shipped model's weights back as its run's checkpoint ($(RUN)/last.pt, with the
 ## config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of
 ## campaign-data-dense (training.onnx_import): checkpoints never ship, so a fresh machine continues the chain from
 ## here. IMPORT_OUT moves it elsewhere, IMPORT_MODEL imports another file: the sixth run started from the fifth's
-## import, make previous-model campaign-import IMPORT_MODEL=$(PREV_MODEL) IMPORT_OUT=runs/lite0_d4.
+## import, make previous-model campaign-import PREV_MODEL_COMMIT=39688f5 PREV_PRESET=lite0_128
+## IMPORT_MODEL=reports/previous/starmap_lite0_128.onnx IMPORT_OUT=runs/lite0_d4.
 IMPORT_OUT ?= $(RUN)
 IMPORT_MODEL ?= $(MODEL)
 .PHONY: campaign-import
@@ -161,7 +168,7 @@ campaign-import: venv
 ## Makefile's data and training flags): carry it to the device and run training/gpu_link.sh there (its header
 ## says how; one 10-minute command). gpu-import makes GPU_RUN from the files that came back (GPU_RESULTS); then
 ## evaluate GPU_RUN/model.onnx like any candidate (docs/ablation.md). The recipe is the chain's at a 4x batch.
-GPU_FROM ?= $(CAMPAIGN9_RUN)
+GPU_FROM ?= $(CAMPAIGN10_RUN)
 GPU_RUN ?= runs/lite0_g1_224
 GPU_RESULTS ?=
 GPU_FLAGS := $(CAMPAIGN2_FLAGS) --preset lite0_224 --batch-size 64 --workers 12 --threads 2 --image-cache off \
@@ -192,9 +199,9 @@ classifier-eval: venv
 		--split realmesh realmesh_novel --out reports/classifier_realmesh --latency-runs 0 --no-progress
 
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above,
-## a chain of seven runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
+## a chain of nine runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
 ## then campaign-finetune3 from the third's and campaign-finetune4 from the fourth's (128 px), then
-## campaign-finetune192 and campaign-finetune192b (192 px).
+## campaign-finetune192 and campaign-finetune192b (192 px), then campaign-finetune224 and campaign-finetune224b (224 px).
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
 ## real-mesh splits (make eval-realmesh's data) and FP32 with the flip test (node parameter flip_test) on test / novel,
 ## times them side by side with the previous shipped model
@@ -203,12 +210,12 @@ classifier-eval: venv
 ## DATA: the chain's data since its second run (INT8 calibration crops from its train split); its test and novel
 ## splits are campaign-data's objects (the same seed), so the reference's reports compare on the same objects.
 DATA := $(CAMPAIGN_DENSE_DATA)
-RUN ?= $(CAMPAIGN8_RUN)
+RUN ?= $(CAMPAIGN10_RUN)
 # the runs of the shipped chain for the validation curves: $(RUN) and its --init-from ancestors, first run first
 CHAIN_RUNS = --chain $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
 # the shipped model's preset: the label of its rows in the accuracy/latency table
-SHIPPED_PRESET := lite0_192
+SHIPPED_PRESET := lite0_224
 REF := bench/reference/starmap_cpu_small_v1
 data: campaign-data campaign-data-dense
 train: campaign-train
@@ -218,11 +225,13 @@ train: campaign-train
 	$(MAKE) campaign-finetune4
 	$(MAKE) campaign-finetune192
 	$(MAKE) campaign-finetune192b
+	$(MAKE) campaign-finetune224
+	$(MAKE) campaign-finetune224b
 ## make model-reference: the reports of the models the table compares the new one with: the cpu_small reference
-## (bench/reference) and the previous shipped model (PREV_MODEL_COMMIT's starmap_default.onnx, the fifth run at
-## 128 px, taken from git history into reports/previous/: side by side with its successor on this machine).
-PREV_MODEL_COMMIT ?= 39688f5
-PREV_PRESET := lite0_128
+## (bench/reference) and the previous shipped model (PREV_MODEL_COMMIT's starmap_default.onnx, the seventh run at
+## 192 px, taken from git history into reports/previous/: side by side with its successor on this machine).
+PREV_MODEL_COMMIT ?= 90ad330
+PREV_PRESET := lite0_192
 PREV_MODEL := reports/previous/starmap_$(PREV_PRESET).onnx
 .PHONY: model-reference previous-model
 previous-model:
@@ -267,7 +276,7 @@ model-card: venv
 	$(PY) -m training.model_table --out reports/model_table --reference cpu_small_v1 \
 		--model cpu_small_v1=$(REF).onnx:reports/ref_v1_realmesh,reports/ref_v1_fp32 \
 		--model cpu_small_v1_int8=$(REF)_int8.onnx:reports/ref_v1_int8 \
-		--model $(PREV_PRESET)_run5=$(PREV_MODEL):reports/prev_realmesh,reports/prev_fp32 \
+		--model $(PREV_PRESET)_run7=$(PREV_MODEL):reports/prev_realmesh,reports/prev_fp32 \
 		--model $(SHIPPED_PRESET)=$(MODEL):reports/model_realmesh,reports/model_fp32 \
 		--model $(SHIPPED_PRESET)_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
 		--flip-model $(SHIPPED_PRESET)_flip=$(MODEL):reports/model_fp32_flip \
@@ -278,8 +287,9 @@ model-card: venv
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
-		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of seven runs \
-on 2 CPU cores (125 + 100 + 100 + 90 + 80 min at a 128 px crop, then 80 + 80 min at 192 px). The second (dense \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of nine runs \
+on 2 CPU cores (125 + 100 + 100 + 90 + 80 min at a 128 px crop, then 80 + 80 min at 192 px, then 75 + 80 min at \
+224 px). The second (dense \
 targets, all heads from step 0, RMSprop, CanView weight 10, the FlightGear meshes added) raised symmetry-aware test \
 Acc@pi/6 from 0.594 to 0.658 and held-out real meshes from 0.426 to 0.551; the third, fourth and fifth, the same \
 recipe again from the previous run's weights, to 0.701, 0.732 then 0.738 (Acc@pi/18 0.156 -> 0.189 -> 0.217 -> \
@@ -290,25 +300,29 @@ recipe at a 192 px crop (a 48 x 48 peak grid; --init-from carries the weights ac
 0.757 (Acc@pi/18 0.255 -> 0.262, MedErr 17.4 -> 15.9 deg), real meshes 0.592 then 0.626, novel 0.299 then 0.311 \
 (docs/ablation.md, 'The 192 px chain ships', with paired standard errors; these with the closed-form depth fit: \
 the solver's refinement, docs/solver.md, lifts the seventh to test 0.771, Acc@pi/18 0.301, MedErr 15.1 deg, real \
-meshes 0.633, novel 0.312). Validation (docs/val_curves.png; the \
+meshes 0.633, novel 0.312). The eighth and ninth runs are the recipe at a 224 px crop (preset lite0_224, 56 x 56 \
+grid; refined solver): test 0.781 then 0.792, real meshes 0.615 then 0.626, real novel meshes 0.246 then 0.271, \
+novel 0.310 then 0.301; paired against the seventh the ninth gains on test (+2.1 points, SE 1.2) and real novel \
+meshes (+2.9, SE 1.4), no split falls beyond its standard error, at 1.29x its cost per crop (docs/ablation.md, \
+'The 224 px chain ships'). Validation (docs/val_curves.png; the \
 later runs' validation set adds FlightGear views, so the first run's curve is not on their scale) ended the \
-fine-tuning runs at 0.553, 0.570, 0.597, 0.643, 0.637 and 0.637 (plain). On the machine that trained them the \
+fine-tuning runs at 0.553, 0.570, 0.597, 0.643, 0.637, 0.637, 0.677 and 0.670 (plain). On the machine that trained them the \
 sixth run started from make campaign-import's checkpoint of the fifth (BatchNorms re-parameterised from the \
 shipped ONNX file; docs/ablation.md, 'Continuing the chain on a fresh machine'). More varied training categories, \
 or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
 		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
 data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), is now \
-behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.771) and on held-out real meshes (0.546 against \
-0.633; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
-and on novel categories with less training (Acc@pi/18 0.526 against 0.301, MedErr 9.5 against 15.1 deg, novel \
-0.459 against 0.312). StarMap's orientation comes from peaks on a 48 x 48 grid with canview and depth read at \
+behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.792) and on held-out real meshes (0.546 against \
+0.626; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
+and on novel categories with less training (Acc@pi/18 0.526 against 0.288, MedErr 9.5 against 14.6 deg, novel \
+0.459 against 0.301). StarMap's orientation comes from peaks on a 56 x 56 grid with canview and depth read at \
 them and a similarity fit, each a source of error at this budget, while the classifier regresses the angles from \
 the pretrained global features. The synthetic categories share one canonical frame (front -y, up z), which also \
 lets it transfer to novel categories here. The node keeps StarMap (keypoints, a category-agnostic 3D interface); \
 the classifier is training-only." \
-		--limitation "The flip test (node parameter flip_test, the row $(SHIPPED_PRESET)_flip) adds 1.1 points of test \
-Acc@pi/6 (0.782 against 0.771) and 0.7 of Acc@pi/18 (0.308 against 0.301) and lowers MedErr (15.1 -> 14.3 deg), \
-leaves novel categories where they are (0.315 against 0.312), for twice the model time: over the 4x budget per \
+		--limitation "The flip test (node parameter flip_test, the row $(SHIPPED_PRESET)_flip) adds 5.3 points of test \
+Acc@pi/18 (0.341 against 0.288) and lowers MedErr (14.6 -> 14.0 deg), leaves test Acc@pi/6 (0.787 against 0.792) \
+and novel categories (0.306 against 0.301) where they are, for twice the model time: over the 4x budget per \
 crop the default was chosen in (the table's row gives the ratio). It stays off by default, and the confidence file was fitted \
 without it." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \

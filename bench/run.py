@@ -74,7 +74,7 @@ def plan_for(args) -> Plan:
             train_steps=1,
         )
     else:
-        presets, repeats = ("cpu_small", "lite0_128", "lite0_192", "paper"), 20
+        presets, repeats = ("cpu_small", "lite0_128", "lite0_192", "lite0_224", "paper"), 20
         plan = dict(
             matmul_sizes=(1024, 2048, 3072),
             int8_matmul_size=2048,
@@ -321,7 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--presets",
         default=None,
-        help="comma-separated model presets (default cpu_small,lite0_128,lite0_192,paper; quick: tiny)",
+        help="comma-separated model presets (default cpu_small,lite0_128,lite0_192,lite0_224,paper; quick: tiny)",
     )
     parser.add_argument("--sections", default=None, help=f"comma-separated subset of {','.join(SECTIONS)}")
     parser.add_argument("--domain-id", type=int, default=90,

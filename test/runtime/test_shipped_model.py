@@ -42,12 +42,12 @@ def rendered():
 def test_shipped_model_metadata(precision):
     session = StarMapSession(MODELS[precision], threads=1)
     spec = session.spec
-    assert (spec.input_size, spec.output_size) == (192, 48)  # the lite0_192 preset
+    assert (spec.input_size, spec.output_size) == (224, 56)  # the lite0_224 preset
     assert spec.channels == ("starmap", "canview_x", "canview_y", "canview_z", "depth")
     np.testing.assert_allclose(spec.mean, (0.485, 0.456, 0.406))  # ImageNet (the graph maps it to Lite0's own)
     np.testing.assert_allclose(spec.std, (0.229, 0.224, 0.225))
     model_config = json.loads(spec.config_json)["model_config"]
-    assert model_config == {"network": "lite0", "input_size": 192, "output_size": 48, "decoder_widths": [128, 64, 64],
+    assert model_config == {"network": "lite0", "input_size": 224, "output_size": 56, "decoder_widths": [128, 64, 64],
                             "skips": True, "pretrained": True, "early_stages": 3, "early_lr_scale": 0.1,
                             "frozen_stages": 0, "out_channels": 5}
     categories = json.loads(spec.templates_json)["categories"]
