@@ -49,11 +49,8 @@ RESULT_FILES = ("last.pt", "model.onnx", "config.json", "summary.json", "train_l
 
 
 def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
     with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+        return hashlib.file_digest(f, "sha256").hexdigest()
 
 
 def slim_checkpoint(src: Path, dst: Path) -> dict:
