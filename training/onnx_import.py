@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -255,9 +255,7 @@ def import_model(path: str, images: torch.Tensor) -> tuple[nn.Module, dict[str, 
     proto = onnx.load(path)
     config = exported_config(proto, path)
     model_config = config_from_dict(config["model_config"])
-    # pretrained encoder weights would only be overwritten: skip reading them
-    model = build_model(replace(model_config, pretrained=False) if hasattr(model_config, "pretrained")
-                        else model_config)
+    model = build_model(model_config, weights_follow=True)  # every weight is loaded below
     reference = reference_weights(model, bool(getattr(model_config, "pretrained", False)))
     size = model_config.input_size
     if images.ndim != 4 or tuple(images.shape[1:]) != (3, size, size) or images.shape[0] < 2:
