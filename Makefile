@@ -116,12 +116,18 @@ CAMPAIGN9_RUN ?= runs/lite0_d7_224
 CAMPAIGN9_MINUTES ?= 75
 CAMPAIGN10_RUN ?= runs/lite0_d8_224
 CAMPAIGN10_MINUTES ?= 80
+## campaign-finetune224c: a third 224 px link, 80 min from the ninth run's weights (on a fresh machine, make
+## campaign-import's checkpoint of it) with --augment-seed 10: every link counts epochs from 0, so with one seed
+## the links had seen the same augmented views; this one sees new ones (the weights' seed and val subset unchanged).
+CAMPAIGN11_RUN ?= runs/lite0_d9_224
+CAMPAIGN11_MINUTES ?= 80
+CAMPAIGN11_FLAGS := $(CAMPAIGN224_FLAGS) --augment-seed 10
 # alone, campaign-continue repeats the last link; give all three to add a new one
 CONTINUE_FROM ?= $(CAMPAIGN4_RUN)
 CONTINUE_TO ?= $(CAMPAIGN5_RUN)
 CONTINUE_MINUTES ?= $(CAMPAIGN5_MINUTES)
 .PHONY: campaign-continue campaign-finetune2 campaign-finetune3 campaign-finetune4 campaign-finetune5 \
-	campaign-finetune192 campaign-finetune192b campaign-finetune224 campaign-finetune224b
+	campaign-finetune192 campaign-finetune192b campaign-finetune224 campaign-finetune224b campaign-finetune224c
 ## CONTINUE_EXTRA: more training.train flags for the link (the later ones win), e.g. --preset lite0_192 to
 ## fine-tune at a 192 px crop from a lite0_128 run.
 CONTINUE_EXTRA ?=
@@ -129,6 +135,16 @@ campaign-continue: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
 	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CONTINUE_TO) $(CAMPAIGN2_FLAGS) \
 		--init-from $(CONTINUE_FROM)/last.pt --time-budget-minutes $(CONTINUE_MINUTES) --seed 0 $(CONTINUE_EXTRA)
+## make campaign-data-extra: the chain's data with the two extra procedural categories (motorbike, train:
+## training.synthetic.categories.EXTRA_CATEGORIES) in its train and val splits, for a link that tries wider
+## category coverage against the novel-category aim; test and novel are campaign-data-dense's objects. Not yet
+## trained on (docs/ablation.md, "Extra categories").
+CAMPAIGN_EXTRA_DATA := data/synthetic/campaign_extra
+.PHONY: campaign-data-extra
+campaign-data-extra: venv
+	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_EXTRA_DATA) $(CAMPAIGN_DENSE_GEN_FLAGS) --test 1000 \
+		--novel 1000 --extra-categories motorbike,train --workers 2 --quiet
+	$(PY) -m training.cache_memmap --data $(CAMPAIGN_EXTRA_DATA) --splits train val
 campaign-finetune2:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN2_RUN) CONTINUE_TO=$(CAMPAIGN3_RUN) CONTINUE_MINUTES=$(CAMPAIGN3_MINUTES)
 campaign-finetune3:
@@ -149,6 +165,9 @@ campaign-finetune224:
 campaign-finetune224b:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN9_RUN) CONTINUE_TO=$(CAMPAIGN10_RUN) \
 		CONTINUE_MINUTES=$(CAMPAIGN10_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS)"
+campaign-finetune224c:
+	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN10_RUN) CONTINUE_TO=$(CAMPAIGN11_RUN) \
+		CONTINUE_MINUTES=$(CAMPAIGN11_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN11_FLAGS)"
 
 ## make campaign-import: the shipped model's weights back as its run's checkpoint ($(RUN)/last.pt, with the
 ## config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of

@@ -143,6 +143,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "preset's grid, e.g. 0.875 at 32)")
     p.add_argument("--depth-weight", type=float, default=1.0, help="weight of the depth loss term")
     add_process_flags(p)
+    p.add_argument("--augment-seed", type=int, default=None,
+                   help="seed of the training shuffle and augmentation only (default: --seed); a new value per "
+                        "link of an --init-from chain gives it fresh augmented views, while the weights' seed and "
+                        "the validation subset stay those of --seed")
     _add_start_flags(p)
     add_logging_flags(p, val_every_zero="stage ends")
     add_recipe_flags(p)
@@ -187,6 +191,12 @@ def target_sigma(sigma: float | None, output_size: int) -> float:
     return float(sigma) if sigma is not None else 1.75 * output_size / 64.0
 
 
+def train_data_seed(args: argparse.Namespace) -> int:
+    """The seed of the training shuffle and augmentation: ``--augment-seed`` if given, else ``--seed``."""
+    seed = getattr(args, "augment_seed", None)
+    return int(args.seed if seed is None else seed)
+
+
 def build_loaders(args, config: ModelConfig, ddp: Distributed) -> tuple[DataLoader, DataLoader, Any]:
     target_config = TargetConfig(input_size=config.input_size, output_size=config.output_size,
                                  sigma=target_sigma(args.sigma, config.output_size))
@@ -194,7 +204,10 @@ def build_loaders(args, config: ModelConfig, ddp: Distributed) -> tuple[DataLoad
     options = dict(fold_symmetry=args.fold_symmetry,
                    dense=DenseConfig(args.keypoint_weight) if args.dense_targets else None)
     cache = (lambda split: ensure_memmap(args.data, split)) if args.image_cache == "memmap" else (lambda split: None)
-    train_set = StarMapDataset(load_split(args.data, "train"), args.data, target_config, augment, seed=args.seed,
+    # Augmentation is a function of (seed, epoch, index) and every run counts epochs from 0, so links of a chain
+    # with one seed would repeat the same augmented views; --augment-seed varies them without moving the val subset.
+    data_seed = train_data_seed(args)
+    train_set = StarMapDataset(load_split(args.data, "train"), args.data, target_config, augment, seed=data_seed,
                                image_cache=cache("train"), **options)
     val_records = load_split(args.data, "val")
     val_set = StarMapDataset(val_records, args.data, target_config, None, seed=args.seed, image_cache=cache("val"),
@@ -203,9 +216,9 @@ def build_loaders(args, config: ModelConfig, ddp: Distributed) -> tuple[DataLoad
     order = np.random.default_rng(args.seed).permutation(len(val_records))[: args.val_samples]
     val_set = Subset(val_set, sorted(order.tolist()))
     if ddp.enabled:
-        sampler = DistributedSampler(train_set, ddp.world_size, ddp.rank, shuffle=True, seed=args.seed, drop_last=True)
+        sampler = DistributedSampler(train_set, ddp.world_size, ddp.rank, shuffle=True, seed=data_seed, drop_last=True)
     else:
-        sampler = RandomSampler(train_set, generator=torch.Generator().manual_seed(args.seed))
+        sampler = RandomSampler(train_set, generator=torch.Generator().manual_seed(data_seed))
     if len(train_set) // ddp.world_size < args.batch_size:
         raise ValueError(
             f"--batch-size {args.batch_size} exceeds the {len(train_set)} training samples per "

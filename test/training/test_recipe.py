@@ -73,3 +73,20 @@ def test_dense_targets_default_to_on_only_where_every_record_has_its_depth_image
     base = ["--data", "d", "--out", "o", "--stage-steps", "1,1,1"]
     assert train.build_parser().parse_args(base).dense_targets == "auto"
     assert train.build_parser().parse_args([*base, "--dense-targets"]).dense_targets == "on"
+
+
+def _first_train_batch_and_val_subset(cache, extra):
+    args = train.build_parser().parse_args(["--data", str(cache), "--out", "o", "--preset", "tiny", "--stage-steps",
+                                            "0,0,1", "--batch-size", "4", "--workers", "0", "--val-samples", "3",
+                                            *extra])
+    train_loader, val_loader, _ = train.build_loaders(args, train.get_preset("tiny"), train.Distributed())
+    return next(iter(train_loader))["image"], list(val_loader.dataset.indices)
+
+
+def test_augment_seed_varies_the_training_views_but_not_the_validation_subset(dense_cache):
+    images, val = _first_train_batch_and_val_subset(dense_cache, [])
+    again, val_again = _first_train_batch_and_val_subset(dense_cache, ["--augment-seed", "0"])
+    other, val_other = _first_train_batch_and_val_subset(dense_cache, ["--augment-seed", "7"])
+    assert torch.equal(images, again) and val == val_again  # the default is --seed
+    assert not torch.equal(images, other)  # a new link of a chain sees fresh augmented views
+    assert val_other == val  # while its validation curve stays on the same crops

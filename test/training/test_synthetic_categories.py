@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from training.synthetic.categories import CATEGORIES, NOVEL_CATEGORIES, SEEN_CATEGORIES, build_instance
+from training.synthetic.categories import (
+    CATEGORIES,
+    EXTRA_CATEGORIES,
+    NOVEL_CATEGORIES,
+    SEEN_CATEGORIES,
+    build_instance,
+)
 from training.synthetic.shapes import box, convex_hull, cylinder, sphere
 
 
@@ -114,8 +120,11 @@ def test_canonical_frame_z_up_front_minus_y_left_plus_x():
 
 
 def test_novel_categories_are_held_out():
-    assert len(NOVEL_CATEGORIES) >= 3 and len(SEEN_CATEGORIES) + len(NOVEL_CATEGORIES) == len(CATEGORIES)
+    assert len(NOVEL_CATEGORIES) >= 3
+    assert len(SEEN_CATEGORIES) + len(NOVEL_CATEGORIES) + len(EXTRA_CATEGORIES) == len(CATEGORIES)
+    assert set(SEEN_CATEGORIES) | set(NOVEL_CATEGORIES) | set(EXTRA_CATEGORIES) == set(CATEGORIES)
     assert not set(NOVEL_CATEGORIES) & set(SEEN_CATEGORIES)
+    assert not set(EXTRA_CATEGORIES) & (set(SEEN_CATEGORIES) | set(NOVEL_CATEGORIES))
     assert len(CATEGORIES) >= 12
 
 

@@ -1,5 +1,6 @@
 """The cached generator: round trip via read_records, determinism across workers, reuse, templates, CLI."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -12,8 +13,8 @@ from training.contact_sheet import contact_sheet
 from training.contact_sheet import main as sheet_main
 from training.records import SPLITS, read_records
 from training.synthetic.categories import CATEGORIES, NOVEL_CATEGORIES, SEEN_CATEGORIES
-from training.synthetic.generate import GenerateConfig, generate_dataset, main
-from training.synthetic.templates import category_template
+from training.synthetic.generate import GenerateConfig, generate_dataset, main, render_sample
+from training.synthetic.templates import category_template, template_seed
 
 CONFIG = GenerateConfig(train=8, val=2, test=2, novel=3, size=48, seed=3, template_instances=12)
 
@@ -75,7 +76,7 @@ def test_interrupted_and_overwritten_caches_regenerate(tmp_path):
 
 def test_templates_have_every_category_and_its_names(cache):
     templates = load_templates(cache / "templates.json")
-    assert set(templates) == set(CATEGORIES)
+    assert set(templates) == set(SEEN_CATEGORIES) | set(NOVEL_CATEGORIES)  # extra categories only on request
     for name, template in templates.items():
         assert template.names == CATEGORIES[name].keypoint_names
         assert np.all(np.abs(template.points) <= 0.5)
@@ -115,3 +116,28 @@ def test_plan_only_writes_the_manifest_without_rendering(tmp_path):
     assert planned["config_counts"] == made["config_counts"]
     samples = {k: v["samples"] for k, v in made["splits"].items()}
     assert {k: v["samples"] for k, v in planned["splits"].items()} == samples
+
+
+def test_template_seeds_of_the_first_categories_did_not_move_when_extra_ones_came():
+    # values of the formula over the 14 categories that existed before motorbike and train
+    assert [template_seed(0, c, 0) for c in ("aeroplane", "sofa", "tvmonitor")] == \
+        [1310935274, 1912861363, 1186086308]
+
+
+def test_extra_categories_join_train_and_val_only(tmp_path):
+    plain = GenerateConfig(train=13, val=2, test=3, novel=1, size=32, seed=2, template_instances=5)
+    extra = dataclasses.replace(plain, extra_categories=("motorbike", "train"))
+    assert "extra_categories" not in plain.to_json() and extra.to_json()["extra_categories"] == ["motorbike", "train"]
+    generate_dataset(tmp_path / "extra", extra, workers=0, progress=False)
+    train = read_records(str(tmp_path / "extra" / "train.jsonl"))
+    assert [r.category for r in train][11:] == ["motorbike", "train"]
+    assert set(load_templates(tmp_path / "extra" / "templates.json")) >= {"motorbike", "train", "chair"}
+    test_plain = [render_sample(plain, "test", i)[1] for i in range(3)]
+    test_extra = read_records(str(tmp_path / "extra" / "test.jsonl"))
+    assert [(r.category, r.instance, r.viewpoint, r.keypoints_2d) for r in test_extra] == \
+        [(r.category, r.instance, r.viewpoint, r.keypoints_2d) for r in test_plain]  # the same held-out objects
+
+
+def test_extra_categories_must_be_known(tmp_path, capsys):
+    assert main(["--out", str(tmp_path), "--extra-categories", "chair", "--quiet"]) == 2
+    assert "--extra-categories chair: each once, from motorbike,train" in capsys.readouterr().err

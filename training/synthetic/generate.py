@@ -22,8 +22,10 @@ Real meshes (``--real-meshes DIR``, off by default): ``make meshes``'s meshes wi
 ``realmesh.jsonl`` / ``realmesh_novel.jsonl`` (held-out meshes) or appended to train / val (``realmesh``).
 
 Splits: train / val / test cycle through the seen categories, ``novel`` through ``NOVEL_CATEGORIES`` (held
-out entirely). Every sample has its own random generator seeded by (seed, split, index), so the output is
-byte-identical for the same arguments whatever the number of workers. Workers are processes that are
+out entirely). ``--extra-categories`` (off by default) adds categories of ``EXTRA_CATEGORIES`` to the train and
+val cycles and to templates.json; test and novel stay as they are, so a model trained on them is compared with
+the others on the same objects. Every sample has its own random generator seeded by (seed, split, index), so
+the output is byte-identical for the same arguments whatever the number of workers. Workers are processes that are
 recycled every ``RECYCLE_SAMPLES`` samples, because pybullet keeps memory for every shape it has created.
 """
 
@@ -46,9 +48,14 @@ from training.dense_targets import DEPTH_SCALE, encode_depth
 from training.records import SPLITS, SampleRecord, write_records
 from training.synthetic import realmesh
 from training.synthetic.cache import cache_is_complete, clear_outputs, load_manifest, split_summary
-from training.synthetic.categories import NOVEL_CATEGORIES, SEEN_CATEGORIES
+from training.synthetic.categories import EXTRA_CATEGORIES, NOVEL_CATEGORIES, SEEN_CATEGORIES
 from training.synthetic.scene import SampleConfig, generate_sample_frame
-from training.synthetic.templates import DEFAULT_INSTANCES, compute_templates, write_templates
+from training.synthetic.templates import (
+    DEFAULT_INSTANCES,
+    compute_templates,
+    default_template_categories,
+    write_templates,
+)
 from training.synthetic.wide import WideCameraConfig
 
 GENERATOR_VERSION = 1  # bump when the output for the same arguments changes
@@ -63,8 +70,9 @@ class GenerateConfig:
     """What to generate: samples per split, image side in pixels, seed, image format, template instances, and
     optionally wide cameras (``wide_fov_deg`` (low, high) degrees, None = off; ``wide_offset``, ``wide_span``:
     see ``wide.WideCameraConfig``), and optionally real meshes (``real_meshes``: the ``make meshes`` folder,
-    None = off; ``real_split``, ``real_views``, ``real_val_views``, ``real_sources``: see ``realmesh``). The
-    manifest identifies the real models by their digest (``real_models``), not by ``real_sources``."""
+    None = off; ``real_split``, ``real_views``, ``real_val_views``, ``real_sources``: see ``realmesh``), and
+    optionally ``extra_categories`` (names of ``EXTRA_CATEGORIES`` added to train / val; () = off). The manifest
+    identifies the real models by their digest (``real_models``), not by ``real_sources``."""
 
     train: int = 20000
     val: int = 500
@@ -83,6 +91,7 @@ class GenerateConfig:
     real_views: int = 10
     real_val_views: int = 1
     real_sources: tuple[str, ...] | None = None
+    extra_categories: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         bad = {s: n for s, n in self.counts().items() if n < 0}
@@ -94,6 +103,10 @@ class GenerateConfig:
             raise ValueError(f"--format must be one of {IMAGE_FORMATS}, got {self.image_format!r}")
         if self.seed < 0 or self.template_instances < 1:
             raise ValueError("--seed must be >= 0 and --template-instances >= 1")
+        unknown = [c for c in self.extra_categories if c not in EXTRA_CATEGORIES]
+        if unknown or len(set(self.extra_categories)) != len(self.extra_categories):
+            raise ValueError(f"--extra-categories {','.join(self.extra_categories)}: each once, from "
+                             f"{','.join(EXTRA_CATEGORIES)}")
         self.sample_config()  # validates the wide-camera options
         self.real_blocks()  # validates the real-mesh options and the mesh table
 
@@ -132,6 +145,8 @@ class GenerateConfig:
             fields.pop("dense")
         if self.real_meshes is None:
             fields = {k: v for k, v in fields.items() if k not in REAL_FIELDS}
+        if not self.extra_categories:
+            fields.pop("extra_categories")
         else:
             fields["real_models"] = realmesh.blocks_digest(self.real_blocks())
         fields = json.loads(json.dumps(fields))  # tuples as lists, as they come back from the manifest
@@ -139,11 +154,14 @@ class GenerateConfig:
                 "novel_categories": list(NOVEL_CATEGORIES)}
 
 
-def split_categories(split: str) -> tuple[str, ...]:
-    """The categories a split draws from: the novel ones for "novel", the seen ones otherwise."""
+def split_categories(split: str, extra: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """The categories a split draws from: the novel ones for "novel", the seen ones otherwise, followed by
+    ``extra`` (``GenerateConfig.extra_categories``) for train and val."""
     if split not in SPLITS:
         raise ValueError(f"split {split!r} not in {SPLITS}")
-    return NOVEL_CATEGORIES if split == "novel" else SEEN_CATEGORIES
+    if split == "novel":
+        return NOVEL_CATEGORIES
+    return SEEN_CATEGORIES + tuple(extra) if split in ("train", "val") else SEEN_CATEGORIES
 
 
 def sample_rng(seed: int, split: str, index: int) -> np.random.Generator:
@@ -173,7 +191,7 @@ def render_sample_depth(config: GenerateConfig, split: str, index: int
     split's procedural count are its real-mesh views (``GenerateConfig.file_counts``)."""
     procedural = config.counts().get(split, 0)
     if index < procedural:
-        categories = split_categories(split)
+        categories = split_categories(split, config.extra_categories)
         image, record, frame = generate_sample_frame(categories[index % len(categories)],
                                                      sample_rng(config.seed, split, index), config.size,
                                                      config.sample_config())
@@ -263,7 +281,8 @@ def generate_dataset(out, config: GenerateConfig, workers: int = 2, chunk: int =
         by_split[split].extend(records)
     for split, records in by_split.items():
         write_records(str(out / f"{split}.jsonl"), records)
-    write_templates(out / "templates.json", compute_templates(config.template_instances, config.seed))
+    categories = default_template_categories() + config.extra_categories
+    write_templates(out / "templates.json", compute_templates(config.template_instances, config.seed, categories))
     manifest = {"config": config.to_json(), "config_counts": counts,
                 "splits": {split: split_summary(records) for split, records in by_split.items()}}
     if config.real_meshes is not None:  # which meshes each file holds
@@ -314,6 +333,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="also write each object's uint16 depth map for dense surface targets "
                              "(training.train --dense-targets; default: off)")
     realmesh.add_arguments(parser)
+    parser.add_argument("--extra-categories", default="", metavar="NAMES",
+                        help=f"comma-separated procedural categories added to the train and val splits and the "
+                             f"templates, from {','.join(EXTRA_CATEGORIES)} (default: none; test and novel "
+                             f"unchanged)")
     parser.add_argument("--chunk", type=int, default=25, help="samples per worker task")
     parser.add_argument("--overwrite", action="store_true",
                         help="regenerate even if --out holds a cache made with other arguments")
@@ -332,7 +355,8 @@ def main(argv=None) -> int:
                                 args.image_format, args.template_instances, wide_fov, args.wide_offset,
                                 tuple(args.wide_span), args.dense, args.real_meshes, args.real_split,
                                 args.real_views, args.real_val_views,
-                                None if args.real_sources is None else tuple(args.real_sources.split(",")))
+                                None if args.real_sources is None else tuple(args.real_sources.split(",")),
+                                tuple(c for c in args.extra_categories.split(",") if c))
         if args.plan_only:
             Path(args.plan_only).write_text(json.dumps(planned_manifest(config), indent=1) + "\n", encoding="utf-8")
             return 0

@@ -14,14 +14,20 @@ from pathlib import Path
 import numpy as np
 
 from starmap_ros.core.keypoint_ids import Template, templates_to_json
-from training.synthetic.categories import CATEGORIES, build_instance, get_category
+from training.synthetic.categories import CATEGORIES, EXTRA_CATEGORIES, build_instance, get_category
 
 DEFAULT_INSTANCES = 200
 
 
+def default_template_categories() -> tuple[str, ...]:
+    """The categories of every cache's templates.json: all but ``EXTRA_CATEGORIES``, sorted."""
+    return tuple(sorted(c for c in CATEGORIES if c not in EXTRA_CATEGORIES))
+
+
 def template_seed(seed: int, category: str, index: int) -> int:
     """The instance seed (>= 0) of the ``index``-th template instance of ``category``."""
-    names = sorted(CATEGORIES)
+    # The extra categories come after the sorted others, so adding them moved no existing template's seeds.
+    names = list(default_template_categories()) + [c for c in EXTRA_CATEGORIES if c in CATEGORIES]
     return int(np.random.SeedSequence([seed, names.index(category), index, 0x7E]).generate_state(1)[0] >> 1)
 
 
@@ -53,8 +59,9 @@ def category_template(category: str, instances: int = DEFAULT_INSTANCES, seed: i
 
 def compute_templates(instances: int = DEFAULT_INSTANCES, seed: int = 0,
                       categories=None) -> dict[str, Template]:
-    """Templates of ``categories`` (default: all procedural categories, seen and novel)."""
-    return {name: category_template(name, instances, seed) for name in (categories or sorted(CATEGORIES))}
+    """Templates of ``categories`` (default: ``default_template_categories()``, the seen and novel ones)."""
+    names = categories or default_template_categories()
+    return {name: category_template(name, instances, seed) for name in names}
 
 
 def write_templates(path, templates: dict[str, Template]) -> None:
