@@ -143,10 +143,10 @@ class GenerateConfig:
             fields = {k: v for k, v in fields.items() if k not in WIDE_FIELDS}
         if not self.dense:
             fields.pop("dense")
-        if self.real_meshes is None:
-            fields = {k: v for k, v in fields.items() if k not in REAL_FIELDS}
         if not self.extra_categories:
             fields.pop("extra_categories")
+        if self.real_meshes is None:
+            fields = {k: v for k, v in fields.items() if k not in REAL_FIELDS}
         else:
             fields["real_models"] = realmesh.blocks_digest(self.real_blocks())
         fields = json.loads(json.dumps(fields))  # tuples as lists, as they come back from the manifest
