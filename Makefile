@@ -119,6 +119,8 @@ CAMPAIGN10_MINUTES ?= 80
 ## campaign-finetune224c: a third 224 px link, 80 min from the ninth run's weights (on a fresh machine, make
 ## campaign-import's checkpoint of it) with --augment-seed 10: every link counts epochs from 0, so with one seed
 ## the links had seen the same augmented views; this one sees new ones (the weights' seed and val subset unchanged).
+## Ran 2026-12-23: level with the ninth on every held-out split (test 0.789 vs 0.792), not shipped (docs/ablation.md,
+## "A third 224 px link, with fresh views").
 CAMPAIGN11_RUN ?= runs/lite0_d9_224
 CAMPAIGN11_MINUTES ?= 80
 CAMPAIGN11_FLAGS := $(CAMPAIGN224_FLAGS) --augment-seed 10
