@@ -147,6 +147,17 @@ campaign-data-extra: venv
 	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_EXTRA_DATA) $(CAMPAIGN_DENSE_GEN_FLAGS) --test 1000 \
 		--novel 1000 --extra-categories motorbike,train --workers 2 --quiet
 	$(PY) -m training.cache_memmap --data $(CAMPAIGN_EXTRA_DATA) --splits train val
+## make campaign-extra224: the link docs/ablation.md proposes on that data: the shipped run's recipe, 80 min from its
+## weights (CAMPAIGN10_RUN; on a fresh machine make campaign-import first) with new augmented views; compare the
+## result with the shipped model on test, novel and the real-mesh splits before shipping it. Not run yet.
+CAMPAIGN_EXTRA_RUN ?= runs/lite0_x1_224
+CAMPAIGN_EXTRA_MINUTES ?= 80
+.PHONY: campaign-extra224
+campaign-extra224:
+	@test -f $(CAMPAIGN_EXTRA_DATA)/train.jsonl || { echo "no $(CAMPAIGN_EXTRA_DATA): run make campaign-data-extra"; exit 2; }
+	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(CAMPAIGN_EXTRA_DATA) CONTINUE_FROM=$(CAMPAIGN10_RUN) \
+		CONTINUE_TO=$(CAMPAIGN_EXTRA_RUN) CONTINUE_MINUTES=$(CAMPAIGN_EXTRA_MINUTES) \
+		CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS) --augment-seed 11"
 campaign-finetune2:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN2_RUN) CONTINUE_TO=$(CAMPAIGN3_RUN) CONTINUE_MINUTES=$(CAMPAIGN3_MINUTES)
 campaign-finetune3:
