@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from starmap_ros.core.geometry import rot_x
 from training.synthetic.furniture import SIDES
 from training.synthetic.instance import Instance, InstanceBuilder, random_material
 from training.synthetic.shapes import Material, box, box_corner, convex_hull, cylinder
@@ -23,12 +24,6 @@ MOTORBIKE_KEYPOINTS = (
 )
 
 
-def _rot_x(angle: float) -> np.ndarray:
-    """Rotation (3, 3) by ``angle`` radians about the x axis (turns +y toward +z)."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
-
-
 def _arc(b: InstanceBuilder, name: str, y: float, z: float, radius: float, angles, width: float,
          thick: float, mat: Material) -> None:
     """Boxes tangent to the circle of ``radius`` about (y, z) in the y-z plane, one per angle (radians,
@@ -38,7 +33,7 @@ def _arc(b: InstanceBuilder, name: str, y: float, z: float, radius: float, angle
     seg = (radius + thick / 2) * step * 1.02
     for a in angles:
         centre = (0.0, y + radius * np.cos(a), z + radius * np.sin(a))
-        b.part(name, box(centre, (width, seg, thick), rotation=_rot_x(a + np.pi / 2)), mat)
+        b.part(name, box(centre, (width, seg, thick), rotation=rot_x(a + np.pi / 2)), mat)
 
 
 def _moto_wheel(b: InstanceBuilder, rng, end: str, y: float, radius: float, tyre_w: float, hub_x: float,
@@ -52,7 +47,7 @@ def _moto_wheel(b: InstanceBuilder, rng, end: str, y: float, radius: float, tyre
         b.part("rim", cylinder((-0.02, y, radius), (0.02, y, radius), rim_r, segments=20), metal)
     else:
         for i in range(8):
-            rot = _rot_x(np.pi * i / 8)
+            rot = rot_x(np.pi * i / 8)
             b.part("spoke", box((0.0, y, radius), (0.006, rim_r * 2, 0.006), rotation=rot), metal)
         _arc(b, "rim", y, radius, radius - tread - 0.01, 2 * np.pi * np.arange(16) / 16, 0.05, 0.02, metal)
     if end == "front":
@@ -117,7 +112,7 @@ def _body(b: InstanceBuilder, rng, top: np.ndarray, y_b: float, paint: Material,
     e_centre = np.array([0.0, (top[1] + y_b) / 2 - rng.uniform(0.05, 0.15), 0.16 + e_size[2] / 2])
     b.part("engine", box(e_centre, e_size), metal)
     head_c = e_centre + [0.0, -e_size[1] * 0.2, e_size[2] * 0.55]
-    b.part("cylinder_head", box(head_c, e_size * [0.8, 0.45, 0.5], rotation=_rot_x(-0.45)), dark)
+    b.part("cylinder_head", box(head_c, e_size * [0.8, 0.45, 0.5], rotation=rot_x(-0.45)), dark)
     pivot = np.array([0.0, e_centre[1] + e_size[1] / 2 + 0.03, e_centre[2] + e_size[2] * 0.2])
     for sx in (1, -1):  # frame spars from the steering head to the swingarm pivot
         b.part("frame", cylinder(top + [sx * 0.08, 0.04, -0.12], pivot + [sx * 0.1, -0.03, 0.05], 0.025,

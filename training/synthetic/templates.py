@@ -27,7 +27,7 @@ def default_template_categories() -> tuple[str, ...]:
 def template_seed(seed: int, category: str, index: int) -> int:
     """The instance seed (>= 0) of the ``index``-th template instance of ``category``."""
     # The extra categories come after the sorted others, so adding them moved no existing template's seeds.
-    names = list(default_template_categories()) + [c for c in EXTRA_CATEGORIES if c in CATEGORIES]
+    names = list(default_template_categories()) + list(EXTRA_CATEGORIES)
     return int(np.random.SeedSequence([seed, names.index(category), index, 0x7E]).generate_state(1)[0] >> 1)
 
 
