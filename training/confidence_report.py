@@ -19,13 +19,8 @@ import numpy as np
 
 from starmap_ros.core.confidence import DEFAULT_MAX_ERROR
 from starmap_ros.core.tables import markdown_table
-from training.calibrate import (
-    CalibrationData,
-    accuracy_at_coverage,
-    auroc,
-    expected_calibration_error,
-    reliability_bins,
-)
+from training.calibrate import CalibrationData
+from training.confidence_metrics import accuracy_at_coverage, auroc, expected_calibration_error, reliability_bins
 
 
 def _f(value: Any, digits: int = 3) -> str:

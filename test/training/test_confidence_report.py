@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from starmap_ros.core.confidence import FEATURE_NAMES, ConfidenceModel
-from training.calibrate import confidence_metrics
+from training.confidence_metrics import confidence_metrics
 from training.confidence_report import confidence_lines, confidence_model_info, write_confidence_plots
 from training.eval_report import markdown
 
