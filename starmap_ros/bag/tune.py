@@ -230,25 +230,15 @@ def load_cache(path, fingerprint: dict) -> list[CachedFrame] | None:
     return cached
 
 
-def tune_bag(bag, gt_bag, param_specs: list[str], metric: str, out, params=None,
-             options: RunOptions | None = None, gt_topics: dict | None = None, cache=None,
-             plots: bool = True) -> dict:
-    """Sweep, write OUT/{tune.json, tune.md, tune_<param>.png, starmap_tuned.yaml}; returns the sweep."""
-    from starmap_ros.bag import report
-
-    options = options or RunOptions()
+def checked_grid(param_specs: list[str], metric: str, settings, base) -> dict:
+    """The sweep grid {parameter: values} of ``--param`` specs, every combination checked against the node's
+    parameter limits before the long part starts (ValueError naming the flag otherwise)."""
     if metric not in ev.METRICS:
         raise ValueError(f"--metric must be one of {sorted(ev.METRICS)}, got {metric!r}")
     grid = dict(parse_param(spec) for spec in param_specs)
     combinations = math.prod(len(v) for v in grid.values())
     if not grid or combinations > MAX_COMBINATIONS:
         raise ValueError(f"give 1 to {MAX_COMBINATIONS} combinations with --param (got {combinations})")
-    template = Path(params) if params else default_params_path()
-    if template is None:
-        raise ParamsError("no parameter file to base the tuned one on: pass --params config/starmap.yaml")
-    settings = load_settings(template)
-    base = settings.decode_config()
-    # every value is checked (node parameter limits too) before the long part starts
     for combo in itertools.product(*grid.values()):
         values = dict(zip(grid, combo))
         try:
@@ -256,13 +246,12 @@ def tune_bag(bag, gt_bag, param_specs: list[str], metric: str, out, params=None,
         except ValueError as error:
             raise ValueError(f"--param: {error}") from error
         config_for(base, values)
-    if plots:
-        report.pyplot()
-    session = open_session(settings, options)
-    pipeline = StarMap.from_runner(session, base, settings.class_name_map).pipeline  # re-decodes cached outputs
-    gt_topics = gt_topics or {}
-    ground_truth, used = ev.load_ground_truth(gt_bag, class_names=settings.class_name_map, **gt_topics)
-    start = time.perf_counter()
+    return grid
+
+
+def bag_network_outputs(bag, settings, base, session, pipeline, options: RunOptions, cache=None):
+    """(cached outputs per frame, frame accounting or None when the cache was reused, chosen inputs): the
+    network runs once per bag; ``cache`` (a path) is reused when its fingerprint matches."""
     with BagReader(bag) as reader:
         inputs = choose_inputs(reader, settings, options.image_topic, options.detections_topic,
                                options.camera_info_topic)
@@ -277,6 +266,29 @@ def tune_bag(bag, gt_bag, param_specs: list[str], metric: str, out, params=None,
             cached, accounting = compute_outputs(reader, inputs, settings, pipeline, session, options)
             if cache:
                 save_cache(cache, cached, fingerprint)
+    return cached, accounting, inputs
+
+
+def tune_bag(bag, gt_bag, param_specs: list[str], metric: str, out, params=None,
+             options: RunOptions | None = None, gt_topics: dict | None = None, cache=None,
+             plots: bool = True) -> dict:
+    """Sweep, write OUT/{tune.json, tune.md, tune_<param>.png, starmap_tuned.yaml}; returns the sweep."""
+    from starmap_ros.bag import report
+
+    options = options or RunOptions()
+    template = Path(params) if params else default_params_path()
+    if template is None:
+        raise ParamsError("no parameter file to base the tuned one on: pass --params config/starmap.yaml")
+    settings = load_settings(template)
+    base = settings.decode_config()
+    grid = checked_grid(param_specs, metric, settings, base)
+    if plots:
+        report.pyplot()
+    session = open_session(settings, options)
+    pipeline = StarMap.from_runner(session, base, settings.class_name_map).pipeline  # re-decodes cached outputs
+    ground_truth, used = ev.load_ground_truth(gt_bag, class_names=settings.class_name_map, **(gt_topics or {}))
+    start = time.perf_counter()
+    cached, accounting, inputs = bag_network_outputs(bag, settings, base, session, pipeline, options, cache)
     network_s = time.perf_counter() - start
     result = sweep(cached, pipeline, base, grid, ground_truth, metric, options.progress)
     timing = {"network_s": network_s, "crops": sum(len(f.transforms) for f in cached),
@@ -286,8 +298,7 @@ def tune_bag(bag, gt_bag, param_specs: list[str], metric: str, out, params=None,
                    "frames": None if accounting is None else accounting.as_dict(),
                    "cache_reused": accounting is None})
     with atomic_directory(out, overwrite=options.overwrite) as partial:
-        best_values = result["best"]["values"]
-        write_tuned_params(template, best_values, partial / TUNED_YAML)
+        write_tuned_params(template, result["best"]["values"], partial / TUNED_YAML)
         report.write_json(result, partial / "tune.json")
         (partial / "tune.md").write_text(report.tune_markdown(result), encoding="utf-8")
         if plots:
