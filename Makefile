@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 PYTEST_ARGS ?=
 comma := ,
 
-.PHONY: venv vision-msgs test test-long lint samples demo soak bench data train model eval-wide clean
+.PHONY: venv vision-msgs test test-long lint samples demo soak bench data train model eval-wide eval-extra clean
 
 $(STAMP): setup.py setup.cfg package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -139,17 +139,18 @@ campaign-continue: venv
 		--init-from $(CONTINUE_FROM)/last.pt --time-budget-minutes $(CONTINUE_MINUTES) --seed 0 $(CONTINUE_EXTRA)
 ## make campaign-data-extra: the chain's data with the two extra procedural categories (motorbike, train:
 ## training.synthetic.categories.EXTRA_CATEGORIES) in its train and val splits, for a link that tries wider
-## category coverage against the novel-category aim; test and novel are campaign-data-dense's objects. Not yet
-## trained on (docs/ablation.md, "Extra categories").
+## category coverage against the novel-category aim; test and novel are campaign-data-dense's objects. The
+## shipped tenth run trained on it (docs/ablation.md, "Extra categories").
 CAMPAIGN_EXTRA_DATA := data/synthetic/campaign_extra
 .PHONY: campaign-data-extra
 campaign-data-extra: venv
 	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_EXTRA_DATA) $(CAMPAIGN_DENSE_GEN_FLAGS) --test 1000 \
 		--novel 1000 --extra-categories motorbike,train --workers 2 --quiet
 	$(PY) -m training.cache_memmap --data $(CAMPAIGN_EXTRA_DATA) --splits train val
-## make campaign-extra224: the link docs/ablation.md proposes on that data: the shipped run's recipe, 80 min from its
-## weights (CAMPAIGN10_RUN; on a fresh machine make campaign-import first) with new augmented views; compare the
-## result with the shipped model on test, novel and the real-mesh splits before shipping it. Not run yet.
+## make campaign-extra224: the shipped model's last link (docs/ablation.md, "The extra categories ship"): the
+## ninth run's recipe on that data, 80 min from the ninth's weights (CAMPAIGN10_RUN; on a fresh machine: make
+## previous-model campaign-import IMPORT_MODEL=reports/previous/starmap_lite0_224.onnx IMPORT_OUT=runs/lite0_d8_224)
+## with new augmented views.
 CAMPAIGN_EXTRA_RUN ?= runs/lite0_x1_224
 CAMPAIGN_EXTRA_MINUTES ?= 80
 .PHONY: campaign-extra224
@@ -231,25 +232,28 @@ classifier-eval: venv
 		--split realmesh realmesh_novel --out reports/classifier_realmesh --latency-runs 0 --no-progress
 
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above,
-## a chain of nine runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
+## a chain of ten runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
 ## then campaign-finetune3 from the third's and campaign-finetune4 from the fourth's (128 px), then
-## campaign-finetune192 and campaign-finetune192b (192 px), then campaign-finetune224 and campaign-finetune224b (224 px).
+## campaign-finetune192 and campaign-finetune192b (192 px), then campaign-finetune224 and campaign-finetune224b (224 px),
+## then campaign-extra224 (224 px, on campaign-data-extra's data with the extra categories).
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
 ## real-mesh splits (make eval-realmesh's data) and FP32 with the flip test (node parameter flip_test) on test / novel,
 ## times them side by side with the previous shipped model
 ## (bench/reference; its reports by make model-reference) in the accuracy/latency table, and writes the card.
 ## The confidence model is fitted afterwards by make confidence.
-## DATA: the chain's data since its second run (INT8 calibration crops from its train split); its test and novel
-## splits are campaign-data's objects (the same seed), so the reference's reports compare on the same objects.
+## DATA: the chain's data from its second to its ninth run; its test and novel splits are campaign-data's objects
+## (the same seed), as are campaign-data-extra's, so every model's reports compare on the same objects.
 DATA := $(CAMPAIGN_DENSE_DATA)
-RUN ?= $(CAMPAIGN10_RUN)
+# INT8 calibration crops: the shipped run's own train split (with the extra categories)
+QUANT_DATA := $(CAMPAIGN_EXTRA_DATA)
+RUN ?= $(CAMPAIGN_EXTRA_RUN)
 # the runs of the shipped chain for the validation curves: $(RUN) and its --init-from ancestors, first run first
 CHAIN_RUNS = --chain $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
 # the shipped model's preset: the label of its rows in the accuracy/latency table
 SHIPPED_PRESET := lite0_224
 REF := bench/reference/starmap_cpu_small_v1
-data: campaign-data campaign-data-dense
+data: campaign-data campaign-data-dense campaign-data-extra
 train: campaign-train
 	$(MAKE) campaign-finetune
 	$(MAKE) campaign-finetune2
@@ -259,11 +263,13 @@ train: campaign-train
 	$(MAKE) campaign-finetune192b
 	$(MAKE) campaign-finetune224
 	$(MAKE) campaign-finetune224b
+	$(MAKE) campaign-extra224
 ## make model-reference: the reports of the models the table compares the new one with: the cpu_small reference
-## (bench/reference) and the previous shipped model (PREV_MODEL_COMMIT's starmap_default.onnx, the seventh run at
-## 192 px, taken from git history into reports/previous/: side by side with its successor on this machine).
-PREV_MODEL_COMMIT ?= 90ad330
-PREV_PRESET := lite0_192
+## (bench/reference) and the previous shipped model (PREV_MODEL_COMMIT's starmap_default.onnx, the ninth run at
+## 224 px, taken from git history into reports/previous/: side by side with its successor on this machine).
+PREV_MODEL_COMMIT ?= 4631679
+PREV_PRESET := lite0_224
+PREV_LABEL := lite0_224_run9
 PREV_MODEL := reports/previous/starmap_$(PREV_PRESET).onnx
 .PHONY: model-reference previous-model
 previous-model:
@@ -282,7 +288,7 @@ model-reference: venv previous-model
 		--out reports/ref_v1_realmesh --latency-runs 0 --no-progress
 model: venv
 	$(PY) -m training.export --checkpoint $(RUN)/last.pt --out $(MODEL)
-	$(PY) -m training.quantize --model $(MODEL) --data $(DATA) --out $(MODEL:.onnx=_int8.onnx)
+	$(PY) -m training.quantize --model $(MODEL) --data $(QUANT_DATA) --out $(MODEL:.onnx=_int8.onnx)
 	$(MAKE) model-eval
 ## make model-eval: make model without the export: the shipped FP32 and INT8 models' reports, then the card (after
 ## a decoder change, e.g. the solver's defaults; make model-reference re-evaluates the models the table compares).
@@ -308,7 +314,7 @@ model-card: venv
 	$(PY) -m training.model_table --out reports/model_table --reference cpu_small_v1 \
 		--model cpu_small_v1=$(REF).onnx:reports/ref_v1_realmesh,reports/ref_v1_fp32 \
 		--model cpu_small_v1_int8=$(REF)_int8.onnx:reports/ref_v1_int8 \
-		--model $(PREV_PRESET)_run7=$(PREV_MODEL):reports/prev_realmesh,reports/prev_fp32 \
+		--model $(PREV_LABEL)=$(PREV_MODEL):reports/prev_realmesh,reports/prev_fp32 \
 		--model $(SHIPPED_PRESET)=$(MODEL):reports/model_realmesh,reports/model_fp32 \
 		--model $(SHIPPED_PRESET)_int8=$(MODEL:.onnx=_int8.onnx):reports/model_int8 \
 		--flip-model $(SHIPPED_PRESET)_flip=$(MODEL):reports/model_fp32_flip \
@@ -319,9 +325,9 @@ model-card: venv
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
-		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of nine runs \
-on 2 CPU cores (125 + 100 + 100 + 90 + 80 min at a 128 px crop, then 80 + 80 min at 192 px, then 75 + 80 min at \
-224 px). The second (dense \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of ten runs \
+on 2 CPU cores (125 + 100 + 100 + 90 + 80 min at a 128 px crop, then 80 + 80 min at 192 px, then 75 + 80 + 80 min \
+at 224 px, the last with the extra categories motorbike and train). The second (dense \
 targets, all heads from step 0, RMSprop, CanView weight 10, the FlightGear meshes added) raised symmetry-aware test \
 Acc@pi/6 from 0.594 to 0.658 and held-out real meshes from 0.426 to 0.551; the third, fourth and fifth, the same \
 recipe again from the previous run's weights, to 0.701, 0.732 then 0.738 (Acc@pi/18 0.156 -> 0.189 -> 0.217 -> \
@@ -336,27 +342,37 @@ meshes 0.633, novel 0.312). The eighth and ninth runs are the recipe at a 224 px
 grid; refined solver): test 0.781 then 0.792, real meshes 0.615 then 0.626, real novel meshes 0.246 then 0.271, \
 novel 0.310 then 0.301; paired against the seventh the ninth gains on test (+2.1 points, SE 1.2) and real novel \
 meshes (+2.9, SE 1.4), no split falls beyond its standard error, at 1.29x its cost per crop (docs/ablation.md, \
-'The 224 px chain ships'). Validation (docs/val_curves.png; the \
+'The 224 px chain ships'). The tenth, the ninth's recipe on data with two more procedural categories (make \
+campaign-data-extra campaign-extra224), learned them (symmetry-aware Acc@pi/6 on 100 renders each: motorbike 0.54 \
+-> 0.78, train 0.33 -> 0.77) and, paired against the ninth, gained test Acc@pi/18 (+3.5 points, SE 1.4) and real \
+novel meshes (+2.3, SE 1.4), with test Acc@pi/6 level (+0.2), novel -1.2 (SE 1.3) and real meshes -1.8 (SE 2.0; \
+Acc@pi/18 -3.6, SE 2.0): docs/ablation.md, 'The extra categories ship'. Validation (docs/val_curves.png; the \
 later runs' validation set adds FlightGear views, so the first run's curve is not on their scale) ended the \
-fine-tuning runs at 0.553, 0.570, 0.597, 0.643, 0.637, 0.637, 0.677 and 0.670 (plain). On the machine that trained them the \
+fine-tuning runs at 0.553, 0.570, 0.597, 0.643, 0.637, 0.637, 0.677 and 0.670 (plain; the tenth's, 0.680, on a \
+validation set with the extra categories). On the machine that trained them the \
 sixth run started from make campaign-import's checkpoint of the fifth (BatchNorms re-parameterised from the \
-shipped ONNX file; docs/ablation.md, 'Continuing the chain on a fresh machine'). More varied training categories, \
-or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
+shipped ONNX file; docs/ablation.md, 'Continuing the chain on a fresh machine'). Two more training categories (the \
+tenth run) did not move the novel split; more real meshes, or a larger preset on a GPU, are the next steps for the \
+novel and real-mesh aims." \
 		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
 data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), is now \
-behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.792) and on held-out real meshes (0.546 against \
-0.626; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
-and on novel categories with less training (Acc@pi/18 0.526 against 0.288, MedErr 9.5 against 14.6 deg, novel \
-0.459 against 0.301). StarMap's orientation comes from peaks on a 56 x 56 grid with canview and depth read at \
+behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.794) and on held-out real meshes (0.546 against \
+0.608; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
+and on novel categories with less training (Acc@pi/18 0.526 against 0.323, MedErr 9.5 against 14.1 deg, novel \
+0.459 against 0.289). StarMap's orientation comes from peaks on a 56 x 56 grid with canview and depth read at \
 them and a similarity fit, each a source of error at this budget, while the classifier regresses the angles from \
 the pretrained global features. The synthetic categories share one canonical frame (front -y, up z), which also \
 lets it transfer to novel categories here. The node keeps StarMap (keypoints, a category-agnostic 3D interface); \
 the classifier is training-only." \
-		--limitation "The flip test (node parameter flip_test, the row $(SHIPPED_PRESET)_flip) adds 5.3 points of test \
-Acc@pi/18 (0.341 against 0.288) and lowers MedErr (14.6 -> 14.0 deg), leaves test Acc@pi/6 (0.787 against 0.792) \
-and novel categories (0.306 against 0.301) where they are, for twice the model time: over the 4x budget per \
+		--limitation "The flip test (node parameter flip_test, the row $(SHIPPED_PRESET)_flip) adds 1.7 points of test \
+Acc@pi/18 (0.340 against 0.323) and lowers MedErr (14.1 -> 13.6 deg), leaves test Acc@pi/6 (0.797 against 0.794) \
+where it is and adds 1.8 points on novel categories (0.307 against 0.289), for twice the model time: over the 4x budget per \
 crop the default was chosen in (the table's row gives the ratio). It stays off by default, and the confidence file was fitted \
 without it." \
+		--limitation "The extra categories motorbike and train (procedural; trained on by the tenth run only) on 100 \
+held-out renders each (make eval-extra: reports/eval_extra/report.md, Table 2b): symmetry-aware Acc@pi/6 0.780, \
+MedErr 20.2 deg (motorbike) and 0.770, 19.3 deg (train); the ninth run, which never saw them, 0.540 and 0.330. They \
+are in no test split of the tables above, which keep the objects every earlier model was measured on." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \
 		--limitation "Rotationally symmetric objects (bottles, round tables, boxes) have no unique azimuth. This model \
@@ -370,6 +386,17 @@ in training."
 	$(if $(wildcard reports/confidence/starmap_default_int8.json),$(PY) -m training.model_card --update-confidence \
 		starmap_ros/models/MODEL_CARD.md --confidence-report reports/confidence/starmap_default.json \
 		--confidence-report reports/confidence/starmap_default_int8.json,@echo "no confidence reports: run make confidence")
+
+## make eval-extra: the shipped model on 100 renders each of the 13 trained categories, the extra ones (motorbike,
+## train) included: the val split of a fresh seed (docs/ablation.md, "Extra categories"); reports/eval_extra
+## (report.md, Table 2b per category). About 2 min on 2 cores.
+EXTRA_EVAL_DATA := data/synthetic/extra_eval
+.PHONY: eval-extra
+eval-extra: venv
+	test -f $(EXTRA_EVAL_DATA)/val.jsonl || $(PY) -m training.synthetic.generate --out $(EXTRA_EVAL_DATA) --train 0 \
+		--val 1300 --test 0 --novel 0 --size 256 --seed 41 --extra-categories motorbike,train --workers 2 --quiet
+	$(PY) -m training.evaluate --model $(MODEL) --data $(EXTRA_EVAL_DATA) --split val --out reports/eval_extra \
+		--latency-runs 0 --no-progress
 
 ## make eval-wide: the shipped model on off-centre wide-angle synthetic scenes vs centred ones (docs/perspective.md).
 ## Three 600-object test sets with one seed: centred (the default generator), wide-angle centred (40-100 deg,

@@ -242,12 +242,16 @@ def _data_lines(run: str, data: str) -> list[str]:
     sources = ",".join(sorted({i.split("/")[0] for ids in manifest.get("real_models", {}).values() for i in ids}))
     real = (f" --real-meshes {cfg['real_meshes']} --real-split {cfg['real_split']} --real-views {cfg['real_views']} "
             f"--real-val-views {cfg['real_val_views']} --real-sources {sources}" if cfg.get("real_meshes") else "")
+    extra = cfg.get("extra_categories") or []
+    extra_flag = f" --extra-categories {','.join(extra)}" if extra else ""
+    extra_note = (f" Extra categories (train and val splits only; test and novel are the same objects as without "
+                  f"them): {', '.join(extra)}." if extra else "")
     return [
         f"- Synthetic data from `python -m training.synthetic.generate --out {data} --train {cfg['train']} "
         f"--val {cfg['val']} --test {cfg['test']} --novel {cfg['novel']} --size {cfg['size']} --seed {cfg['seed']}"
-        f"{' --dense' if cfg.get('dense') else ''}{real}` ({cfg['image_format']} images).",
-        f"- Splits: {sizes}. Seen categories: {', '.join(cfg['seen_categories'])}. Novel (never trained on): "
-        f"{', '.join(cfg['novel_categories'])}.",
+        f"{' --dense' if cfg.get('dense') else ''}{real}{extra_flag}` ({cfg['image_format']} images).",
+        f"- Splits: {sizes}. Seen categories: {', '.join(cfg['seen_categories'])}.{extra_note} Novel (never trained "
+        f"on): {', '.join(cfg['novel_categories'])}.",
         *_real_mesh_lines(manifest),
     ]
 

@@ -24,8 +24,9 @@ from starmap_ros.runtime.session import StarMapSession
 SHIPPED = find_package_file(DEFAULT_MODEL)
 MODELS = {"fp32": SHIPPED, "int8": SHIPPED.with_name(SHIPPED.stem + "_int8.onnx")}
 SEEN = ("aeroplane", "bench", "bicycle", "bottle", "bus", "cabinet", "car", "chair", "diningtable", "sofa",
-        "tvmonitor")  # the trained categories, models/MODEL_CARD.md
+        "tvmonitor")  # the categories of the test split, models/MODEL_CARD.md
 NOVEL = ("bed", "bookshelf", "boat")
+EXTRA = ("motorbike", "train")  # trained on since the tenth run (make campaign-data-extra)
 SAMPLES = ("car", "chair", "sofa", "bus", "aeroplane", "bicycle", "bench", "tvmonitor")
 
 
@@ -51,7 +52,7 @@ def test_shipped_model_metadata(precision):
                             "skips": True, "pretrained": True, "early_stages": 3, "early_lr_scale": 0.1,
                             "frozen_stages": 0, "out_channels": 5}
     categories = json.loads(spec.templates_json)["categories"]
-    assert set(categories) == set(SEEN) | set(NOVEL)
+    assert set(categories) == set(SEEN) | set(NOVEL) | set(EXTRA)
     for name, template in categories.items():
         points = np.asarray(template["points"], float)
         assert points.ndim == 2 and points.shape[1] == 3 and len(points) == len(template["names"]) >= 4, name

@@ -77,3 +77,19 @@ def test_the_data_section_comes_from_the_runs_record_not_an_evaluation_only_fold
     (run / "data_manifest.json").unlink()
     (data / "manifest.json").write_text(json.dumps(_manifest(12)))  # the training data itself is here
     assert "--train 12 " in model_card._data_lines(str(run), str(data))[0]
+
+
+def test_the_data_section_names_the_extra_categories_a_run_trained_on(tmp_path):
+    import json
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "data_manifest.json").write_text(json.dumps(_manifest(40)))
+    lines = model_card._data_lines(str(run), str(tmp_path))
+    assert "--extra-categories" not in lines[0] and "Extra categories" not in lines[1]
+    manifest = _manifest(40)
+    manifest["config"]["extra_categories"] = ["motorbike", "train"]
+    (run / "data_manifest.json").write_text(json.dumps(manifest))
+    lines = model_card._data_lines(str(run), str(tmp_path))
+    assert lines[0].endswith("--extra-categories motorbike,train` (png images).")
+    assert "Extra categories (train and val splits only" in lines[1] and "motorbike, train." in lines[1]
