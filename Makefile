@@ -159,6 +159,24 @@ campaign-extra224:
 	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(CAMPAIGN_EXTRA_DATA) CONTINUE_FROM=$(CAMPAIGN10_RUN) \
 		CONTINUE_TO=$(CAMPAIGN_EXTRA_RUN) CONTINUE_MINUTES=$(CAMPAIGN_EXTRA_MINUTES) \
 		CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS) --augment-seed 11"
+## make campaign-data-real / campaign-real224: a link that tries a larger share of real-mesh views against the
+## real-mesh aim: the extra-categories data with 100 views per training mesh instead of 40 (8200 real views of
+## 28200 instead of 3280 of 23280; no test / novel split: those stay campaign-data-dense's), and the shipped
+## tenth run's recipe 70 min on it from the tenth's weights (CAMPAIGN_EXTRA_RUN; on a fresh machine: make
+## campaign-import IMPORT_OUT=runs/lite0_x1_224). docs/ablation.md, "More real-mesh views".
+CAMPAIGN_REAL_DATA := data/synthetic/campaign_real100
+CAMPAIGN_REAL_RUN ?= runs/lite0_r1_224
+CAMPAIGN_REAL_MINUTES ?= 70
+.PHONY: campaign-data-real campaign-real224
+campaign-data-real: venv
+	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_REAL_DATA) $(subst --real-views 40,--real-views 100,$(CAMPAIGN_DENSE_GEN_FLAGS)) \
+		--test 0 --novel 0 --extra-categories motorbike,train --workers 2 --quiet
+	$(PY) -m training.cache_memmap --data $(CAMPAIGN_REAL_DATA) --splits train val
+campaign-real224:
+	@test -f $(CAMPAIGN_REAL_DATA)/train.jsonl || { echo "no $(CAMPAIGN_REAL_DATA): run make campaign-data-real"; exit 2; }
+	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(CAMPAIGN_REAL_DATA) CONTINUE_FROM=$(CAMPAIGN_EXTRA_RUN) \
+		CONTINUE_TO=$(CAMPAIGN_REAL_RUN) CONTINUE_MINUTES=$(CAMPAIGN_REAL_MINUTES) \
+		CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS) --augment-seed 12"
 campaign-finetune2:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN2_RUN) CONTINUE_TO=$(CAMPAIGN3_RUN) CONTINUE_MINUTES=$(CAMPAIGN3_MINUTES)
 campaign-finetune3:
@@ -232,10 +250,11 @@ classifier-eval: venv
 		--split realmesh realmesh_novel --out reports/classifier_realmesh --latency-runs 0 --no-progress
 
 ## make data / train / model: the shipped model's recipe (see starmap_ros/models/MODEL_CARD.md) is the campaign above,
-## a chain of ten runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
+## a chain of eleven runs: campaign-train, then campaign-finetune from its weights, then campaign-finetune2 from those,
 ## then campaign-finetune3 from the third's and campaign-finetune4 from the fourth's (128 px), then
 ## campaign-finetune192 and campaign-finetune192b (192 px), then campaign-finetune224 and campaign-finetune224b (224 px),
-## then campaign-extra224 (224 px, on campaign-data-extra's data with the extra categories).
+## then campaign-extra224 (224 px, on campaign-data-extra's data with the extra categories), then campaign-real224 (on
+## campaign-data-real's, with 100 views per real training mesh).
 ## make model exports $(RUN), quantizes it, evaluates FP32 and INT8 on the test / novel splits and FP32 on the
 ## real-mesh splits (make eval-realmesh's data) and FP32 with the flip test (node parameter flip_test) on test / novel,
 ## times them side by side with the previous shipped model
@@ -244,16 +263,16 @@ classifier-eval: venv
 ## DATA: the chain's data from its second to its ninth run; its test and novel splits are campaign-data's objects
 ## (the same seed), as are campaign-data-extra's, so every model's reports compare on the same objects.
 DATA := $(CAMPAIGN_DENSE_DATA)
-# INT8 calibration crops: the shipped run's own train split (with the extra categories)
-QUANT_DATA := $(CAMPAIGN_EXTRA_DATA)
-RUN ?= $(CAMPAIGN_EXTRA_RUN)
+# INT8 calibration crops: the shipped run's own train split (with the extra categories and 100 views per real mesh)
+QUANT_DATA := $(CAMPAIGN_REAL_DATA)
+RUN ?= $(CAMPAIGN_REAL_RUN)
 # the runs of the shipped chain for the validation curves: $(RUN) and its --init-from ancestors, first run first
 CHAIN_RUNS = --chain $(RUN)
 MODEL := starmap_ros/models/starmap_default.onnx
 # the shipped model's preset: the label of its rows in the accuracy/latency table
 SHIPPED_PRESET := lite0_224
 REF := bench/reference/starmap_cpu_small_v1
-data: campaign-data campaign-data-dense campaign-data-extra
+data: campaign-data campaign-data-dense campaign-data-extra campaign-data-real
 train: campaign-train
 	$(MAKE) campaign-finetune
 	$(MAKE) campaign-finetune2
@@ -264,12 +283,13 @@ train: campaign-train
 	$(MAKE) campaign-finetune224
 	$(MAKE) campaign-finetune224b
 	$(MAKE) campaign-extra224
+	$(MAKE) campaign-real224
 ## make model-reference: the reports of the models the table compares the new one with: the cpu_small reference
-## (bench/reference) and the previous shipped model (PREV_MODEL_COMMIT's starmap_default.onnx, the ninth run at
+## (bench/reference) and the previous shipped model (PREV_MODEL_COMMIT's starmap_default.onnx, the tenth run at
 ## 224 px, taken from git history into reports/previous/: side by side with its successor on this machine).
-PREV_MODEL_COMMIT ?= 4631679
+PREV_MODEL_COMMIT ?= bb1f652
 PREV_PRESET := lite0_224
-PREV_LABEL := lite0_224_run9
+PREV_LABEL := lite0_224_run10
 PREV_MODEL := reports/previous/starmap_$(PREV_PRESET).onnx
 .PHONY: model-reference previous-model
 previous-model:
@@ -325,9 +345,10 @@ model-card: venv
 	$(PY) -m training.model_card --run $(RUN) --model $(MODEL) --fp32-report reports/model_fp32 \
 		--int8-report reports/model_int8 --out starmap_ros/models/MODEL_CARD.md \
 		--section reports/model_table/model_table.md \
-		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of ten runs \
-on 2 CPU cores (125 + 100 + 100 + 90 + 80 min at a 128 px crop, then 80 + 80 min at 192 px, then 75 + 80 + 80 min \
-at 224 px, the last with the extra categories motorbike and train). The second (dense \
+		--limitation "Below the aim on every split (see Accuracy and the accuracy/latency table): a chain of eleven runs \
+on 2 CPU cores (125 + 100 + 100 + 90 + 80 min at a 128 px crop, then 80 + 80 min at 192 px, then 75 + 80 + 80 + 70 \
+min at 224 px, the last two with the extra categories motorbike and train, the last with 100 views per real \
+training mesh instead of 40). The second (dense \
 targets, all heads from step 0, RMSprop, CanView weight 10, the FlightGear meshes added) raised symmetry-aware test \
 Acc@pi/6 from 0.594 to 0.658 and held-out real meshes from 0.426 to 0.551; the third, fourth and fifth, the same \
 recipe again from the previous run's weights, to 0.701, 0.732 then 0.738 (Acc@pi/18 0.156 -> 0.189 -> 0.217 -> \
@@ -346,32 +367,37 @@ meshes (+2.9, SE 1.4), no split falls beyond its standard error, at 1.29x its co
 campaign-data-extra campaign-extra224), learned them (symmetry-aware Acc@pi/6 on 100 renders each: motorbike 0.54 \
 -> 0.78, train 0.33 -> 0.77) and, paired against the ninth, gained test Acc@pi/18 (+3.5 points, SE 1.4) and real \
 novel meshes (+2.3, SE 1.4), with test Acc@pi/6 level (+0.2), novel -1.2 (SE 1.3) and real meshes -1.8 (SE 2.0; \
-Acc@pi/18 -3.6, SE 2.0): docs/ablation.md, 'The extra categories ship'. Validation (docs/val_curves.png; the \
+Acc@pi/18 -3.6, SE 2.0): docs/ablation.md, 'The extra categories ship'. The eleventh, the tenth's recipe 70 \
+more minutes on that data with 100 views per real training mesh instead of 40 (make campaign-data-real \
+campaign-real224), gained, paired against the tenth, on the held-out real meshes (+5.1 points, SE 1.8, to 0.659; \
+Acc@pi/18 +4.1, SE 2.1) and on novel categories (+2.6, SE 1.3, to 0.315), with test level (0.794) and real novel \
+meshes level at Acc@pi/6 (-0.1) but -1.7 at Acc@pi/18 (SE 0.7): docs/ablation.md, 'More real-mesh views'. Validation (docs/val_curves.png; the \
 later runs' validation set adds FlightGear views, so the first run's curve is not on their scale) ended the \
 fine-tuning runs at 0.553, 0.570, 0.597, 0.643, 0.637, 0.637, 0.677 and 0.670 (plain; the tenth's, 0.680, on a \
-validation set with the extra categories). On the machine that trained them the \
+validation set with the extra categories; the eleventh's, 0.670, on the same set). On the machine that trained them the \
 sixth run started from make campaign-import's checkpoint of the fifth (BatchNorms re-parameterised from the \
 shipped ONNX file; docs/ablation.md, 'Continuing the chain on a fresh machine'). Two more training categories (the \
-tenth run) did not move the novel split; more real meshes, or a larger preset on a GPU, are the next steps for the \
-novel and real-mesh aims." \
+tenth run) did not move the novel split, a larger share of real-mesh views (the eleventh) moved it and the real \
+meshes; more real meshes, or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
 		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
 data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), is now \
 behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.794) and on held-out real meshes (0.546 against \
-0.608; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
-and on novel categories with less training (Acc@pi/18 0.526 against 0.323, MedErr 9.5 against 14.1 deg, novel \
-0.459 against 0.289). StarMap's orientation comes from peaks on a 56 x 56 grid with canview and depth read at \
+0.659; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
+and on novel categories with less training (Acc@pi/18 0.526 against 0.319, MedErr 9.5 against 14.0 deg, novel \
+0.459 against 0.315). StarMap's orientation comes from peaks on a 56 x 56 grid with canview and depth read at \
 them and a similarity fit, each a source of error at this budget, while the classifier regresses the angles from \
 the pretrained global features. The synthetic categories share one canonical frame (front -y, up z), which also \
 lets it transfer to novel categories here. The node keeps StarMap (keypoints, a category-agnostic 3D interface); \
 the classifier is training-only." \
-		--limitation "The flip test (node parameter flip_test, the row $(SHIPPED_PRESET)_flip) adds 1.7 points of test \
-Acc@pi/18 (0.340 against 0.323) and lowers MedErr (14.1 -> 13.6 deg), leaves test Acc@pi/6 (0.797 against 0.794) \
-where it is and adds 1.8 points on novel categories (0.307 against 0.289), for twice the model time: over the 4x budget per \
+		--limitation "The flip test (node parameter flip_test, the row $(SHIPPED_PRESET)_flip) adds 0.8 points of test \
+Acc@pi/18 (0.327 against 0.319) and lowers MedErr (14.0 -> 13.9 deg; novel 55.0 -> 50.4 deg), leaves test \
+Acc@pi/6 (0.792 against 0.794) and novel categories (0.315 both) where they are, for twice the model time: over the 4x budget per \
 crop the default was chosen in (the table's row gives the ratio). It stays off by default, and the confidence file was fitted \
 without it." \
-		--limitation "The extra categories motorbike and train (procedural; trained on by the tenth run only) on 100 \
-held-out renders each (make eval-extra: reports/eval_extra/report.md, Table 2b): symmetry-aware Acc@pi/6 0.780, \
-MedErr 20.2 deg (motorbike) and 0.770, 19.3 deg (train); the ninth run, which never saw them, 0.540 and 0.330. They \
+		--limitation "The extra categories motorbike and train (procedural; trained on by the tenth and eleventh runs only) on \
+100 held-out renders each (make eval-extra: reports/eval_extra/report.md, Table 2b): symmetry-aware Acc@pi/6 0.770, \
+MedErr 15.8 deg (motorbike) and 0.780, 19.4 deg (train); the tenth run 0.780 / 20.2 deg and 0.770 / 19.3 deg; the \
+ninth run, which never saw them, 0.540 and 0.330. They \
 are in no test split of the tables above, which keep the objects every earlier model was measured on." \
 		--limitation "Trained on procedural objects and renders of registry meshes; accuracy on real photographs is \
 unmeasured (the Pascal3D+ / ObjectNet3D readers exist, the data cannot be fetched here)." \

@@ -235,10 +235,15 @@ def training_manifest(run: str, data: str) -> dict[str, Any]:
     return manifest
 
 
-def _data_lines(run: str, data: str) -> list[str]:
+def _data_lines(run: str, data: str, eval_data: str | None = None) -> list[str]:
+    """The card's Data section: the generator command and split sizes of the data ``run`` trained on. Data made
+    for training only (``--test 0 --novel 0``) names ``eval_data``, where the tables' test and novel objects are."""
     manifest = training_manifest(run, data)
     cfg = manifest["config"]
-    sizes = ", ".join(f"{k} {v['samples']}" for k, v in manifest["splits"].items())
+    sizes = ", ".join(f"{k} {v['samples']}" for k, v in manifest["splits"].items() if v.get("samples"))
+    held_out = [k for k in ("test", "novel") if not manifest["splits"].get(k, {}).get("samples")]
+    held_out_note = (f" It has no {' or '.join(held_out)} split: the tables' test and novel objects are those of "
+                     f"`{eval_data}`." if held_out and eval_data and eval_data != data else "")
     sources = ",".join(sorted({i.split("/")[0] for ids in manifest.get("real_models", {}).values() for i in ids}))
     real = (f" --real-meshes {cfg['real_meshes']} --real-split {cfg['real_split']} --real-views {cfg['real_views']} "
             f"--real-val-views {cfg['real_val_views']} --real-sources {sources}" if cfg.get("real_meshes") else "")
@@ -251,7 +256,7 @@ def _data_lines(run: str, data: str) -> list[str]:
         f"--val {cfg['val']} --test {cfg['test']} --novel {cfg['novel']} --size {cfg['size']} --seed {cfg['seed']}"
         f"{' --dense' if cfg.get('dense') else ''}{real}{extra_flag}` ({cfg['image_format']} images).",
         f"- Splits: {sizes}. Seen categories: {', '.join(cfg['seen_categories'])}.{extra_note} Novel (never trained "
-        f"on): {', '.join(cfg['novel_categories'])}.",
+        f"on): {', '.join(cfg['novel_categories'])}.{held_out_note}",
         *_real_mesh_lines(manifest),
     ]
 
@@ -331,7 +336,7 @@ def build_card(args: argparse.Namespace) -> str:
         f"`{os.path.basename(args.model)}` ({size_mib:.2f} MiB, sha256 `{_sha256(args.model)}`) and its static "
         f"INT8 sibling. {network_line(config)}",
         "",
-        "## Data", "", *_data_lines(args.run, data), "",
+        "## Data", "", *_data_lines(args.run, data, fp32.get("data")), "",
         "## Training", "", *_training_lines(args.run), "",
         "## Accuracy", "", *_aim_lines(fp32), "",
         "Reproduce the tables with the commands in each section's heading line "

@@ -12,7 +12,8 @@ batch 1, FP32 or INT8 as the file is, ``--threads`` ONNX Runtime threads, ``--ru
 runs once on the same random crop in turn (interleaved, so a change of machine load hits every model alike);
 the figure is the median milliseconds per crop. Accuracy: the depth solver's overall Acc@pi/6, Acc@pi/18 and
 MedErr (degrees), symmetry-aware and plain, per split. The choice: the model with the best symmetry-aware test
-Acc@pi/6 among those costing at most ``--max-cost`` times the reference per crop. Written to ``--out``:
+Acc@pi/6 among those costing at most ``--max-cost`` times the reference per crop; a tie goes to the one with the best
+mean symmetry-aware Acc@pi/6 over the held-out splits it was evaluated on. Written to ``--out``:
 ``model_table.md`` and ``model_table.json``.
 
 ``--baseline NAME=REPORT[,REPORT...]`` adds accuracy-only rows for a model the node does not run (the viewpoint
@@ -131,15 +132,21 @@ def interleaved_latency_ms(models: dict[str, str], runs: int, threads: int,
     return {name: float(np.median(t)) for name, t in times.items()}
 
 
+def _accuracy_key(row: dict) -> tuple[float, float]:
+    """Symmetry-aware test Acc@pi/6, then (breaking a tie) its mean over every held-out split the row has."""
+    accs = [f["sym_acc_pi6"] for f in row["splits"].values()]
+    return row["splits"]["test"]["sym_acc_pi6"], sum(accs) / len(accs)
+
+
 def choose(rows: list[dict], reference: str, max_cost: float) -> str | None:
-    """The most accurate FP32 row (symmetry-aware test Acc@pi/6) costing at most ``max_cost`` x the reference
-    (flip-test and INT8 rows are never chosen)."""
+    """The most accurate FP32 row (symmetry-aware test Acc@pi/6; on a tie, the mean over its held-out splits)
+    costing at most ``max_cost`` x the reference (flip-test and INT8 rows are never chosen)."""
     ref_ms = next(r["ms_per_crop"] for r in rows if r["name"] == reference)
     eligible = [r for r in rows if r["ms_per_crop"] is not None and r["ms_per_crop"] <= max_cost * ref_ms
                 and "test" in r["splits"] and not r.get("flip") and not r.get("int8")]
     if not eligible:
         return None
-    return max(eligible, key=lambda r: r["splits"]["test"]["sym_acc_pi6"])["name"]
+    return max(eligible, key=_accuracy_key)["name"]
 
 
 def render(rows: list[dict], reference: str, max_cost: float, chosen: str | None, runs: int, threads: int) -> str:
@@ -166,7 +173,7 @@ def render(rows: list[dict], reference: str, max_cost: float, chosen: str | None
         f"Latency: median of {runs} interleaved batch-1 runs per model, {threads} ONNX Runtime threads, this "
         f"machine; x ref = cost over `{reference}`. Accuracy: depth solver, overall; sym = symmetry-aware. "
         f"Chosen: best symmetry-aware test Acc@pi/6 among the FP32 models at most {max_cost:g}x the reference per "
-        "crop.", "",
+        "crop (a tie goes to the best mean over the row's held-out splits).", "",
         *markdown_table(header, body), ""])
 
 

@@ -93,3 +93,20 @@ def test_the_data_section_names_the_extra_categories_a_run_trained_on(tmp_path):
     lines = model_card._data_lines(str(run), str(tmp_path))
     assert lines[0].endswith("--extra-categories motorbike,train` (png images).")
     assert "Extra categories (train and val splits only" in lines[1] and "motorbike, train." in lines[1]
+
+
+def test_training_only_data_names_where_the_held_out_objects_are(tmp_path):
+    import json
+
+    run = tmp_path / "run"
+    run.mkdir()
+    manifest = _manifest(40)
+    manifest["splits"]["test"] = {"samples": 0}
+    manifest["splits"]["novel"] = {"samples": 0}
+    (run / "data_manifest.json").write_text(json.dumps(manifest))
+    lines = model_card._data_lines(str(run), "data/train_only", "data/eval")
+    assert "train 40, val 2." in lines[1] and "test 0" not in lines[1]
+    assert lines[1].endswith("It has no test or novel split: the tables' test and novel objects are those of "
+                             "`data/eval`.")
+    (run / "data_manifest.json").write_text(json.dumps(_manifest(40)))
+    assert "It has no" not in model_card._data_lines(str(run), "data/train_only", "data/eval")[1]

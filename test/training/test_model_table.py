@@ -133,3 +133,13 @@ def test_a_quantized_row_is_timed_and_shown_but_never_chosen(tmp_path):
     result, rows = better_row_table(tmp_path, 5, f"m={model}", ["--model", f"m_int8={int8}"])
     assert result["chosen"] == "m" and rows["m_int8"]["int8"] and rows["m_int8"]["ms_per_crop"] > 0
     assert "m_int8 (INT8 sibling, not chosen)" in (tmp_path / "out" / "model_table.md").read_text()
+
+
+def test_a_tie_on_the_test_split_goes_to_the_better_mean_over_the_held_out_splits():
+    def row(name, **accs):
+        return {"name": name, "ms_per_crop": 1.0, "splits": {s: {"sym_acc_pi6": a} for s, a in accs.items()}}
+
+    rows = [row("ref", test=0.5), row("old", test=0.794, realmesh=0.608, novel=0.289),
+            row("new", test=0.794, realmesh=0.659, novel=0.315)]
+    assert model_table.choose(rows, "ref", 4.0) == "new"
+    assert model_table.choose(rows[:2] + [row("new", test=0.793, realmesh=0.9, novel=0.9)], "ref", 4.0) == "old"
