@@ -149,7 +149,8 @@ campaign-data-extra: venv
 	$(PY) -m training.cache_memmap --data $(CAMPAIGN_EXTRA_DATA) --splits train val
 ## make campaign-extra224: the shipped model's last link (docs/ablation.md, "The extra categories ship"): the
 ## ninth run's recipe on that data, 80 min from the ninth's weights (CAMPAIGN10_RUN; on a fresh machine: make
-## previous-model campaign-import IMPORT_MODEL=reports/previous/starmap_lite0_224.onnx IMPORT_OUT=runs/lite0_d8_224)
+## previous-model campaign-import PREV_MODEL_COMMIT=4631679 IMPORT_MODEL=reports/previous/starmap_lite0_224.onnx
+## IMPORT_OUT=runs/lite0_d8_224)
 ## with new augmented views.
 CAMPAIGN_EXTRA_RUN ?= runs/lite0_x1_224
 CAMPAIGN_EXTRA_MINUTES ?= 80
@@ -163,7 +164,8 @@ campaign-extra224:
 ## real-mesh aim: the extra-categories data with 100 views per training mesh instead of 40 (8200 real views of
 ## 28200 instead of 3280 of 23280; no test / novel split: those stay campaign-data-dense's), and the shipped
 ## tenth run's recipe 70 min on it from the tenth's weights (CAMPAIGN_EXTRA_RUN; on a fresh machine: make
-## campaign-import IMPORT_OUT=runs/lite0_x1_224). docs/ablation.md, "More real-mesh views".
+## previous-model campaign-import IMPORT_MODEL=reports/previous/starmap_lite0_224.onnx IMPORT_OUT=runs/lite0_x1_224,
+## PREV_MODEL_COMMIT's file being the tenth's). docs/ablation.md, "More real-mesh views".
 CAMPAIGN_REAL_DATA := data/synthetic/campaign_real100
 CAMPAIGN_REAL_RUN ?= runs/lite0_r1_224
 CAMPAIGN_REAL_MINUTES ?= 70
