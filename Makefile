@@ -72,7 +72,7 @@ CAMPAIGN2_FLAGS := --preset lite0_128 --batch-size 16 --workers 1 --threads 2 --
 	--dense-targets on --curriculum none --channels-last --image-cache memmap \
 	--val-samples 300 --val-every 800 --no-progress
 .PHONY: campaign-data-dense campaign-finetune
-# the train / val records' flags, shared with the GPU link (make gpu-pack), which generates no test / novel split
+# the train / val records' flags of the chain's data (the later data sets add to them)
 CAMPAIGN_DENSE_GEN_FLAGS := --train 20000 --val 500 --size 256 --seed 0 --dense --real-meshes data/meshes \
 	--real-split train --real-views 40 --real-val-views 2 --real-sources torcs,redeclipse,morse,flightgear_ai,flightgear_base
 campaign-data-dense: venv
@@ -140,14 +140,15 @@ campaign-continue: venv
 ## make campaign-data-extra: the chain's data with the two extra procedural categories (motorbike, train:
 ## training.synthetic.categories.EXTRA_CATEGORIES) in its train and val splits, for a link that tries wider
 ## category coverage against the novel-category aim; test and novel are campaign-data-dense's objects. The
-## shipped tenth run trained on it (docs/ablation.md, "Extra categories").
+## tenth run trained on it (docs/ablation.md, "Extra categories"), the eleventh on its campaign-data-real variant.
 CAMPAIGN_EXTRA_DATA := data/synthetic/campaign_extra
+CAMPAIGN_EXTRA_GEN_FLAGS := $(CAMPAIGN_DENSE_GEN_FLAGS) --extra-categories motorbike,train
 .PHONY: campaign-data-extra
 campaign-data-extra: venv
-	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_EXTRA_DATA) $(CAMPAIGN_DENSE_GEN_FLAGS) --test 1000 \
-		--novel 1000 --extra-categories motorbike,train --workers 2 --quiet
+	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_EXTRA_DATA) $(CAMPAIGN_EXTRA_GEN_FLAGS) --test 1000 \
+		--novel 1000 --workers 2 --quiet
 	$(PY) -m training.cache_memmap --data $(CAMPAIGN_EXTRA_DATA) --splits train val
-## make campaign-extra224: the shipped model's last link (docs/ablation.md, "The extra categories ship"): the
+## make campaign-extra224: the tenth run (docs/ablation.md, "The extra categories ship"): the
 ## ninth run's recipe on that data, 80 min from the ninth's weights (CAMPAIGN10_RUN; on a fresh machine: make
 ## previous-model campaign-import PREV_MODEL_COMMIT=4631679 IMPORT_MODEL=reports/previous/starmap_lite0_224.onnx
 ## IMPORT_OUT=runs/lite0_d8_224)
@@ -169,10 +170,12 @@ campaign-extra224:
 CAMPAIGN_REAL_DATA := data/synthetic/campaign_real100
 CAMPAIGN_REAL_RUN ?= runs/lite0_r1_224
 CAMPAIGN_REAL_MINUTES ?= 70
+# its train / val records' flags, shared with the GPU link (make gpu-pack)
+CAMPAIGN_REAL_GEN_FLAGS := $(CAMPAIGN_EXTRA_GEN_FLAGS) --real-views 100
 .PHONY: campaign-data-real campaign-real224
 campaign-data-real: venv
-	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_REAL_DATA) $(subst --real-views 40,--real-views 100,$(CAMPAIGN_DENSE_GEN_FLAGS)) \
-		--test 0 --novel 0 --extra-categories motorbike,train --workers 2 --quiet
+	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_REAL_DATA) $(CAMPAIGN_REAL_GEN_FLAGS) \
+		--test 0 --novel 0 --workers 2 --quiet
 	$(PY) -m training.cache_memmap --data $(CAMPAIGN_REAL_DATA) --splits train val
 campaign-real224:
 	@test -f $(CAMPAIGN_REAL_DATA)/train.jsonl || { echo "no $(CAMPAIGN_REAL_DATA): run make campaign-data-real"; exit 2; }
@@ -217,19 +220,19 @@ campaign-import: venv
 	$(PY) -m training.onnx_import --model $(IMPORT_MODEL) --data $(CAMPAIGN_DENSE_DATA) --samples 64 --out $(IMPORT_OUT)/last.pt
 
 ## make gpu-pack / gpu-import: a link of the chain on a GPU when one is lent (issue 15, point 5). gpu-pack writes
-## gpu_pack/ (ignored; about 21 MiB: GPU_FROM's weights without the optimiser, the train-split meshes, the
-## Makefile's data and training flags): carry it to the device and run training/gpu_link.sh there (its header
+## gpu_pack/ (ignored; about 21 MiB: GPU_FROM's weights without the optimiser, by default the shipped RUN's, the
+## train-split meshes, the shipped run's data flags and the chain's training flags): carry it to the device and run training/gpu_link.sh there (its header
 ## says how; one 10-minute command). gpu-import makes GPU_RUN from the files that came back (GPU_RESULTS); then
 ## evaluate GPU_RUN/model.onnx like any candidate (docs/ablation.md). The recipe is the chain's at a 4x batch.
-GPU_FROM ?= $(CAMPAIGN10_RUN)
+GPU_FROM ?= $(RUN)
 GPU_RUN ?= runs/lite0_g1_224
 GPU_RESULTS ?=
 GPU_FLAGS := $(CAMPAIGN2_FLAGS) --preset lite0_224 --batch-size 64 --workers 12 --threads 2 --image-cache off \
 	--val-every 1000 --checkpoint-minutes 2
 .PHONY: gpu-pack gpu-import
 gpu-pack: venv
-	$(PY) -m training.gpu_pack pack --checkpoint $(GPU_FROM)/last.pt --meshes data/meshes --data $(CAMPAIGN_DENSE_DATA) \
-		--generate-flags "$(CAMPAIGN_DENSE_GEN_FLAGS)" --train-flags "$(GPU_FLAGS)" --out gpu_pack
+	$(PY) -m training.gpu_pack pack --checkpoint $(GPU_FROM)/last.pt --meshes data/meshes --data $(CAMPAIGN_REAL_DATA) \
+		--generate-flags "$(CAMPAIGN_REAL_GEN_FLAGS)" --train-flags "$(GPU_FLAGS)" --out gpu_pack
 gpu-import: venv
 	@test -n "$(GPU_RESULTS)" || { echo "give GPU_RESULTS=<the device run's files_at folder>"; exit 2; }
 	$(PY) -m training.gpu_pack import --results $(GPU_RESULTS) --pack gpu_pack --out $(GPU_RUN)

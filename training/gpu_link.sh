@@ -8,7 +8,8 @@
 #   here again:  make gpu-import GPU_RESULTS=<files_at>
 #
 # Sized for one 10-minute device command: data about 1-2 min on 16 cores (not measured yet), GPU_MINUTES of
-# training (default 5), export and copies under 1 min. A dry run on this CPU (small data, seconds of training):
+# training (default 5), export and copies under 1 min. A dry run on this CPU (small data, seconds of training), in
+# a scratch clone: the script unpacks the pack's train-split mesh table over ./data/meshes:
 #   OUT=/tmp/gpu_dry GPU_DEVICE=cpu GPU_MINUTES=0.2 GPU_GENERATE_EXTRA="--train 24 --val 8 --real-views 1
 #   --real-val-views 1" GPU_TRAIN_EXTRA="--workers 0 --batch-size 4 --val-samples 8" bash training/gpu_link.sh
 set -euo pipefail
