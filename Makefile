@@ -206,6 +206,25 @@ campaign-finetune224c:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN10_RUN) CONTINUE_TO=$(CAMPAIGN11_RUN) \
 		CONTINUE_MINUTES=$(CAMPAIGN11_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN11_FLAGS)"
 
+## make campaign-data-crr / campaign-crr224: the next link, more real meshes: the real-views data with the 17
+## CRRCSim model aircraft of the table's train split added (crrcsim-data, GPL-2; 99 train meshes instead of 82,
+## 9900 real views), and the shipped eleventh run's recipe 70 min on it from its weights (CAMPAIGN_REAL_RUN; on
+## a fresh machine: make campaign-import). Needs make meshes with crrcsim among MESH_SOURCES (the default).
+CAMPAIGN_CRR_DATA := data/synthetic/campaign_crr
+CAMPAIGN_CRR_RUN ?= runs/lite0_c1_224
+CAMPAIGN_CRR_MINUTES ?= 70
+CAMPAIGN_CRR_GEN_FLAGS := $(CAMPAIGN_REAL_GEN_FLAGS) --real-sources torcs,redeclipse,morse,flightgear_ai,flightgear_base,crrcsim
+.PHONY: campaign-data-crr campaign-crr224
+campaign-data-crr: venv
+	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_CRR_DATA) $(CAMPAIGN_CRR_GEN_FLAGS) \
+		--test 0 --novel 0 --workers 2 --quiet
+	$(PY) -m training.cache_memmap --data $(CAMPAIGN_CRR_DATA) --splits train val
+campaign-crr224:
+	@test -f $(CAMPAIGN_CRR_DATA)/train.jsonl || { echo "no $(CAMPAIGN_CRR_DATA): run make campaign-data-crr"; exit 2; }
+	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(CAMPAIGN_CRR_DATA) CONTINUE_FROM=$(CAMPAIGN_REAL_RUN) \
+		CONTINUE_TO=$(CAMPAIGN_CRR_RUN) CONTINUE_MINUTES=$(CAMPAIGN_CRR_MINUTES) \
+		CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS) --augment-seed 13"
+
 ## make campaign-import: the shipped model's weights back as its run's checkpoint ($(RUN)/last.pt, with the
 ## config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of
 ## campaign-data-dense (training.onnx_import): checkpoints never ship, so a fresh machine continues the chain from
@@ -543,12 +562,13 @@ ablation: venv
 	MINUTES=$(ABLATION_MINUTES) PY=$(PY) bash training/ablation.sh $(ABLATION_RUNS)
 
 ## make meshes: real registry meshes (issue 15): apt-get download torcs-data, redeclipse-data (nieb, CC0),
-## morse-simulator-data, flightgear-data-ai (30 aircraft) and flightgear-data-base (cars, buses, boats; 1.34 GB)
+## morse-simulator-data, flightgear-data-ai (30 aircraft), flightgear-data-base (cars, buses, boats; 1.34 GB) and
+## crrcsim-data (19 model aircraft)
 ## (no install), extract only the needed files, convert with assimp (installs assimp-utils when missing),
 ## normalise to the canonical frame from training/meshes/models.csv, snap keypoints; writes data/meshes/ (obj/,
 ## models.jsonl, every source's entries kept) and the contact sheets docs/meshes_<source>.png. Needs root (or
 ## sudo) for apt.
-MESH_SOURCES ?= torcs,redeclipse,morse,flightgear_ai,flightgear_base
+MESH_SOURCES ?= torcs,redeclipse,morse,flightgear_ai,flightgear_base,crrcsim
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 .PHONY: meshes
 meshes: venv
@@ -559,14 +579,16 @@ meshes: venv
 ## make eval-realmesh: the shipped model on renders of held-out real meshes (issue 15; docs/realmesh.md). Renders
 ## the table's test meshes of seen categories (realmesh) and every mesh of a novel category (realmesh_novel), 30
 ## random views each, with the generator's randomisation, beside procedural test / novel splits of the same seed
-## and size (13 and 31 meshes x 30 views); evaluates all four (reports/eval_realmesh/report.md) and writes the
-## per-mesh figures with mesh-clustered standard errors (realmesh_meshes.md). About 2 min on 2 cores.
-REALMESH_DATA := data/eval_realmesh
+## and size (15 and 31 meshes x 30 views); evaluates all four (reports/eval_realmesh/report.md) and writes the
+## per-mesh figures with mesh-clustered standard errors (realmesh_meshes.md). About 2 min on 2 cores. The split
+## grew with the crrcsim source (2 test aircraft): the 13-mesh split of the earlier figures is REALMESH_SOURCES=
+## torcs,redeclipse,morse,flightgear_ai,flightgear_base REALMESH_DATA=data/eval_realmesh REALMESH_TEST=390.
+REALMESH_SOURCES ?= $(MESH_SOURCES)
+REALMESH_DATA ?= data/eval_realmesh15
+REALMESH_TEST ?= 450
 REALMESH_REPORTS := reports/eval_realmesh
-.PHONY: eval-realmesh
-eval-realmesh: meshes
-	$(PY) -m training.synthetic.generate --out $(REALMESH_DATA) --train 0 --val 0 --test 390 --novel 930 \
-		--real-meshes data/meshes --real-split test --real-views 30 --seed 31 --workers 2 --quiet
+.PHONY: eval-realmesh eval-realmesh-data
+eval-realmesh: eval-realmesh-data
 	$(PY) -m training.evaluate --model $(MODEL) --data $(REALMESH_DATA) --split test realmesh novel realmesh_novel \
 		--out $(REALMESH_REPORTS) --latency-runs 0 --no-progress
 	$(PY) -m training.realmesh_summary --report $(REALMESH_REPORTS) --data $(REALMESH_DATA)
@@ -575,6 +597,11 @@ eval-realmesh: meshes
 	$(PY) -m training.calibrate --features $(REALMESH_DATA)/confidence_fp32.npz \
 		--measure $(MODEL:.onnx=.confidence.json) --plot $(REALMESH_REPORTS)/confidence.png \
 		> $(REALMESH_REPORTS)/confidence.json
+## make eval-realmesh-data: only the renders (data/eval_realmesh15), reused while the table's meshes stay the same
+eval-realmesh-data: meshes
+	$(PY) -m training.synthetic.generate --out $(REALMESH_DATA) --train 0 --val 0 --test $(REALMESH_TEST) \
+		--novel 930 --real-meshes data/meshes --real-split test --real-sources $(REALMESH_SOURCES) --real-views 30 \
+		--seed 31 --workers 2 --quiet
 
 ## make bench: the benchmark suite; writes BENCHMARKS.md (and bench_out/benchmarks.json). With the training
 ## data present (make data) it also measures the shipped model's FP32 vs INT8 accuracy.

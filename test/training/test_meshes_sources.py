@@ -121,11 +121,11 @@ def test_table_rows_are_extracted_by_their_source_and_nothing_more():
         member = "./" + row.path
         assert any(fnmatch.fnmatchcase(member, p) for p in source.members), f"{row.id}: not among members"
         assert not any(fnmatch.fnmatchcase(member, e) for e in source.exclude), f"{row.id}: excluded"
-    # The FlightGear sources list their files one by one: each is used by a row, so only what the table needs
-    # is extracted from the packages (287 MB and 1.34 GB).
-    for name in ("flightgear_ai", "flightgear_base"):
+    # The FlightGear and CRRCSim sources list their files one by one: each is used by a row, so only what the
+    # table needs is extracted from the packages (287 MB and 1.34 GB; CRRCSim's scenery props stay out).
+    for name in ("flightgear_ai", "flightgear_base", "crrcsim"):
         used = {"./" + r.path for r in rows if r.source == name}
-        assert set(SOURCES[name].members) == used and len(used) >= 20
+        assert set(SOURCES[name].members) == used and len(used) >= 19
 
 
 def test_every_table_category_has_anchors_inside_the_box():
@@ -138,4 +138,12 @@ def test_flightgear_rows_are_distinct_aeroplanes_in_one_frame_with_a_tenth_held_
     rows = [r for r in read_models() if r.source == "flightgear_ai"]
     assert {(r.category, r.up, r.front, r.symmetry.to_text()) for r in rows} == {("aeroplane", "+y", "-x", "none")}
     assert len({r.path.split("/")[6] for r in rows}) == len(rows)  # one file (livery) per aircraft type folder
+    assert sum(r.split == "test" for r in rows) >= 0.1 * len(rows)
+
+
+def test_crrcsim_rows_are_distinct_model_aircraft_in_one_frame_with_a_tenth_held_out():
+    rows = [r for r in read_models() if r.source == "crrcsim"]
+    assert {(r.category, r.up, r.front, r.symmetry.to_text()) for r in rows} == {("aeroplane", "+y", "+z", "none")}
+    assert len({r.path for r in rows}) == len(rows) >= 19
+    assert not any(n in r.path for r in rows for n in ("copter", "heli", "zagi", "_raven", "_26.ac"))
     assert sum(r.split == "test" for r in rows) >= 0.1 * len(rows)

@@ -1,6 +1,6 @@
 """Real artist-made meshes from Debian packages, normalised to the canonical frame with category keypoints.
 
-    python -m training.meshes --out data/meshes --sources torcs,redeclipse,morse,flightgear_ai,flightgear_base
+    python -m training.meshes --out data/meshes --sources torcs,redeclipse,morse,flightgear_ai,flightgear_base,crrcsim
 
 Steps (one module each): ``sources`` (which package, licence, archive paths, format), ``fetch`` (apt-get download
 and extract only those paths), ``convert`` (assimp to OBJ, scenes split by top-level object, helper objects

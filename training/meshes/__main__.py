@@ -1,5 +1,5 @@
-"""CLI: ``python -m training.meshes --out data/meshes --sources torcs,redeclipse,morse,flightgear_ai,flightgear_base``
-(see the package doc)."""
+"""CLI: ``python -m training.meshes --out data/meshes --sources
+torcs,redeclipse,morse,flightgear_ai,flightgear_base,crrcsim`` (see the package doc)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from training.meshes.sources import SOURCES, parse_sources
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="Fetch, convert and normalise real registry meshes.")
     parser.add_argument("--out", default="data/meshes", help="output folder (debs/, raw/, obj/, models.jsonl)")
-    parser.add_argument("--sources", default="torcs,redeclipse,morse,flightgear_ai,flightgear_base",
+    parser.add_argument("--sources", default="torcs,redeclipse,morse,flightgear_ai,flightgear_base,crrcsim",
                         help=f"comma-separated sources, of: {', '.join(SOURCES)}")
     parser.add_argument("--models", default=str(MODELS_CSV), help="the reviewed model table (CSV)")
     parser.add_argument("--sheets", default="docs",

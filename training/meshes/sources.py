@@ -70,6 +70,16 @@ FLIGHTGEAR_BASE_MODELS = (
 # wake planes, which lie on the water far behind the stern.
 SCENERY_HELPERS = ("lod [1-9]*", "wake")
 
+# The CRRCSim model aircraft the table uses (objects/<name>.ac): sailplanes, trainers, aerobatic and sport
+# planes, a biplane; every file nose +z, +y up, span along x. Left out: the helicopters and quadcopters
+# (copter3, copter5, heli, qc01), the tailless flying wings (zagi, zagi-xs, mav, zipper), livery copies of one
+# airframe (PilatusB4_26, gap65_raven, qc01_x, wasabi_yr), the flying fields (davis, small, woods_terrain) and
+# the scenery props (hut, log, table, trees, ...).
+CRRCSIM_MODELS = (
+    "Angel_S30E", "Crossfire", "Erwin", "Fireworks_C", "PilatusB4", "Skorpion", "allegro", "apogee", "biplane2",
+    "flexifly_xlm", "gap65", "k2", "melyan_01", "outrage", "quickie01", "sovereign", "sport", "supra", "wasabi_wr",
+)
+
 
 SOURCES: dict[str, Source] = {s.name: s for s in (
     Source("torcs", "torcs-data", "GPL-2+ (some cars Free Art Licence)",
@@ -86,6 +96,8 @@ SOURCES: dict[str, Source] = {s.name: s for s in (
     Source("flightgear_base", "flightgear-data-base", "GPL-2+",
            tuple(f"./usr/share/games/flightgear/Scenery/Models/{m}" for m in FLIGHTGEAR_BASE_MODELS), "ac3d",
            helpers=SCENERY_HELPERS),
+    Source("crrcsim", "crrcsim-data", "GPL-2",
+           tuple(f"./usr/share/games/crrcsim/objects/{m}.ac" for m in CRRCSIM_MODELS), "ac3d"),
 )}
 
 
