@@ -172,16 +172,23 @@ CAMPAIGN_REAL_RUN ?= runs/lite0_r1_224
 CAMPAIGN_REAL_MINUTES ?= 70
 # its train / val records' flags, shared with the GPU link (make gpu-pack)
 CAMPAIGN_REAL_GEN_FLAGS := $(CAMPAIGN_EXTRA_GEN_FLAGS) --real-views 100
+# link_data(out, generate flags): a link's train / val records (no test / novel split: those stay
+# campaign-data-dense's) and their memmap cache
+define link_data
+	$(PY) -m training.synthetic.generate --out $(1) $(2) --test 0 --novel 0 --workers 2 --quiet
+	$(PY) -m training.cache_memmap --data $(1) --splits train val
+endef
+# link_train(data, its make target, from run, to run, minutes, extra flags): one campaign-continue link on it
+define link_train
+	@test -f $(1)/train.jsonl || { echo "no $(1): run make $(2)"; exit 2; }
+	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(1) CONTINUE_FROM=$(3) CONTINUE_TO=$(4) CONTINUE_MINUTES=$(5) \
+		CONTINUE_EXTRA="$(6)"
+endef
 .PHONY: campaign-data-real campaign-real224
 campaign-data-real: venv
-	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_REAL_DATA) $(CAMPAIGN_REAL_GEN_FLAGS) \
-		--test 0 --novel 0 --workers 2 --quiet
-	$(PY) -m training.cache_memmap --data $(CAMPAIGN_REAL_DATA) --splits train val
+	$(call link_data,$(CAMPAIGN_REAL_DATA),$(CAMPAIGN_REAL_GEN_FLAGS))
 campaign-real224:
-	@test -f $(CAMPAIGN_REAL_DATA)/train.jsonl || { echo "no $(CAMPAIGN_REAL_DATA): run make campaign-data-real"; exit 2; }
-	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(CAMPAIGN_REAL_DATA) CONTINUE_FROM=$(CAMPAIGN_EXTRA_RUN) \
-		CONTINUE_TO=$(CAMPAIGN_REAL_RUN) CONTINUE_MINUTES=$(CAMPAIGN_REAL_MINUTES) \
-		CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS) --augment-seed 12"
+	$(call link_train,$(CAMPAIGN_REAL_DATA),campaign-data-real,$(CAMPAIGN_EXTRA_RUN),$(CAMPAIGN_REAL_RUN),$(CAMPAIGN_REAL_MINUTES),$(CAMPAIGN224_FLAGS) --augment-seed 12)
 campaign-finetune2:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN2_RUN) CONTINUE_TO=$(CAMPAIGN3_RUN) CONTINUE_MINUTES=$(CAMPAIGN3_MINUTES)
 campaign-finetune3:
@@ -206,24 +213,20 @@ campaign-finetune224c:
 	$(MAKE) campaign-continue CONTINUE_FROM=$(CAMPAIGN10_RUN) CONTINUE_TO=$(CAMPAIGN11_RUN) \
 		CONTINUE_MINUTES=$(CAMPAIGN11_MINUTES) CONTINUE_EXTRA="$(CAMPAIGN11_FLAGS)"
 
-## make campaign-data-crr / campaign-crr224: the next link, more real meshes: the real-views data with the 17
-## CRRCSim model aircraft of the table's train split added (crrcsim-data, GPL-2; 99 train meshes instead of 82,
-## 9900 real views), and the shipped eleventh run's recipe 70 min on it from its weights (CAMPAIGN_REAL_RUN; on
-## a fresh machine: make campaign-import). Needs make meshes with crrcsim among MESH_SOURCES (the default).
+## make campaign-data-crr / campaign-crr224: the link tried after the eleventh (not shipped), more real meshes:
+## the real-views data with the 17 CRRCSim model aircraft of the table's train split added (crrcsim-data, GPL-2;
+## 99 train meshes instead of 82, 9900 real views), and the shipped eleventh run's recipe 70 min on it from its
+## weights (CAMPAIGN_REAL_RUN; on a fresh machine: make campaign-import). Needs make meshes with crrcsim among
+## MESH_SOURCES (the default). docs/ablation.md, "More real meshes: the CRRCSim aircraft".
 CAMPAIGN_CRR_DATA := data/synthetic/campaign_crr
 CAMPAIGN_CRR_RUN ?= runs/lite0_c1_224
 CAMPAIGN_CRR_MINUTES ?= 70
 CAMPAIGN_CRR_GEN_FLAGS := $(CAMPAIGN_REAL_GEN_FLAGS) --real-sources torcs,redeclipse,morse,flightgear_ai,flightgear_base,crrcsim
 .PHONY: campaign-data-crr campaign-crr224
 campaign-data-crr: venv
-	$(PY) -m training.synthetic.generate --out $(CAMPAIGN_CRR_DATA) $(CAMPAIGN_CRR_GEN_FLAGS) \
-		--test 0 --novel 0 --workers 2 --quiet
-	$(PY) -m training.cache_memmap --data $(CAMPAIGN_CRR_DATA) --splits train val
+	$(call link_data,$(CAMPAIGN_CRR_DATA),$(CAMPAIGN_CRR_GEN_FLAGS))
 campaign-crr224:
-	@test -f $(CAMPAIGN_CRR_DATA)/train.jsonl || { echo "no $(CAMPAIGN_CRR_DATA): run make campaign-data-crr"; exit 2; }
-	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(CAMPAIGN_CRR_DATA) CONTINUE_FROM=$(CAMPAIGN_REAL_RUN) \
-		CONTINUE_TO=$(CAMPAIGN_CRR_RUN) CONTINUE_MINUTES=$(CAMPAIGN_CRR_MINUTES) \
-		CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS) --augment-seed 13"
+	$(call link_train,$(CAMPAIGN_CRR_DATA),campaign-data-crr,$(CAMPAIGN_REAL_RUN),$(CAMPAIGN_CRR_RUN),$(CAMPAIGN_CRR_MINUTES),$(CAMPAIGN224_FLAGS) --augment-seed 13)
 
 ## make campaign-import: the shipped model's weights back as its run's checkpoint ($(RUN)/last.pt, with the
 ## config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of
@@ -395,18 +398,25 @@ Acc@pi/18 -3.6, SE 2.0): docs/ablation.md, 'The extra categories ship'. The elev
 more minutes on that data with 100 views per real training mesh instead of 40 (make campaign-data-real \
 campaign-real224), gained, paired against the tenth, on the held-out real meshes (+5.1 points, SE 1.8, to 0.659; \
 Acc@pi/18 +4.1, SE 2.1) and on novel categories (+2.6, SE 1.3, to 0.315), with test level (0.794) and real novel \
-meshes level at Acc@pi/6 (-0.1) but -1.7 at Acc@pi/18 (SE 0.7): docs/ablation.md, 'More real-mesh views'. Validation (docs/val_curves.png; the \
+meshes level at Acc@pi/6 (-0.1) but -1.7 at Acc@pi/18 (SE 0.7): docs/ablation.md, 'More real-mesh views'. These \
+real-mesh figures are on the 13-mesh split; on the 15-mesh split of the table (the CRRCSim source's 2 test aircraft \
+added) this model has 0.642. Validation (docs/val_curves.png; the \
 later runs' validation set adds FlightGear views, so the first run's curve is not on their scale) ended the \
 fine-tuning runs at 0.553, 0.570, 0.597, 0.643, 0.637, 0.637, 0.677 and 0.670 (plain; the tenth's, 0.680, on a \
 validation set with the extra categories; the eleventh's, 0.670, on the same set). On the machine that trained them the \
 sixth run started from make campaign-import's checkpoint of the fifth (BatchNorms re-parameterised from the \
 shipped ONNX file; docs/ablation.md, 'Continuing the chain on a fresh machine'). Two more training categories (the \
 tenth run) did not move the novel split, a larger share of real-mesh views (the eleventh) moved it and the real \
-meshes; more real meshes, or a larger preset on a GPU, are the next steps for the novel and real-mesh aims." \
+meshes; 17 more real aircraft (the CRRCSim link, not shipped: docs/ablation.md, 'More real meshes: the CRRCSim \
+aircraft') lifted only the held-out aircraft of their own source, not the split. Real meshes of the weak \
+categories (bench, cabinet, diningtable), or a larger preset on a GPU, are the next steps for the novel and \
+real-mesh aims." \
 		--limitation "The paper's peer baseline, a direct viewpoint classifier on the same encoder and the first run's \
 data and 125-minute budget (make campaign-classifier classifier-eval; docs/val_curves_classifier.png), is now \
 behind this model in test symmetry-aware Acc@pi/6 (0.745 against 0.794) and on held-out real meshes (0.546 against \
-0.659; the classifier's data had no FlightGear meshes, this model's later runs had), but far ahead in precision \
+0.659 on the 13-mesh split it was measured on: its realmesh cell in the table is that split's, its run being lost, \
+while this model's is the 15-mesh split's; the classifier's data had no FlightGear meshes, this model's later runs \
+had), but far ahead in precision \
 and on novel categories with less training (Acc@pi/18 0.526 against 0.319, MedErr 9.5 against 14.0 deg, novel \
 0.459 against 0.315). StarMap's orientation comes from peaks on a 56 x 56 grid with canview and depth read at \
 them and a similarity fit, each a source of error at this budget, while the classifier regresses the angles from \
