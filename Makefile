@@ -227,6 +227,17 @@ campaign-data-crr: venv
 	$(call link_data,$(CAMPAIGN_CRR_DATA),$(CAMPAIGN_CRR_GEN_FLAGS))
 campaign-crr224:
 	$(call link_train,$(CAMPAIGN_CRR_DATA),campaign-data-crr,$(CAMPAIGN_REAL_RUN),$(CAMPAIGN_CRR_RUN),$(CAMPAIGN_CRR_MINUTES),$(CAMPAIGN224_FLAGS) --augment-seed 13)
+## make campaign-data-crr200 / campaign-crr200: the next link (started at the end of the tenth sitting, not yet
+## evaluated): 200 views per real training mesh (the CRRCSim data's meshes; 19800 real views of 39800) and the
+## eleventh's recipe 70 min on it from the eleventh's weights.
+CAMPAIGN_CRR200_DATA := data/synthetic/campaign_crr200
+CAMPAIGN_CRR200_RUN ?= runs/lite0_v1_224
+CAMPAIGN_CRR200_GEN_FLAGS := $(CAMPAIGN_CRR_GEN_FLAGS) --real-views 200
+.PHONY: campaign-data-crr200 campaign-crr200
+campaign-data-crr200: venv
+	$(call link_data,$(CAMPAIGN_CRR200_DATA),$(CAMPAIGN_CRR200_GEN_FLAGS))
+campaign-crr200:
+	$(call link_train,$(CAMPAIGN_CRR200_DATA),campaign-data-crr200,$(CAMPAIGN_REAL_RUN),$(CAMPAIGN_CRR200_RUN),$(CAMPAIGN_CRR_MINUTES),$(CAMPAIGN224_FLAGS) --augment-seed 14)
 
 ## make campaign-import: the shipped model's weights back as its run's checkpoint ($(RUN)/last.pt, with the
 ## config.json / summary.json its metadata holds), the BN statistics calibrated on 64 validation crops of
