@@ -228,8 +228,8 @@ campaign-data-crr: venv
 campaign-crr224:
 	$(call link_train,$(CAMPAIGN_CRR_DATA),campaign-data-crr,$(CAMPAIGN_REAL_RUN),$(CAMPAIGN_CRR_RUN),$(CAMPAIGN_CRR_MINUTES),$(CAMPAIGN224_FLAGS) --augment-seed 13)
 ## make campaign-data-crr200 / campaign-crr200: the next link to try (not run yet): 200 views per real training
-## mesh (the CRRCSim data's meshes; 19800 real views of 39800) and the eleventh's recipe
-## 70 min on it from the eleventh's weights.
+## mesh (the CRRCSim data's meshes; 19800 real views of 39800) and the eleventh's recipe 70 min on it from the
+## eleventh's weights.
 CAMPAIGN_CRR200_DATA := data/synthetic/campaign_crr200
 CAMPAIGN_CRR200_RUN ?= runs/lite0_v1_224
 CAMPAIGN_CRR200_GEN_FLAGS := $(CAMPAIGN_CRR_GEN_FLAGS) --real-views 200
