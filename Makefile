@@ -137,6 +137,19 @@ campaign-continue: venv
 	@test -f $(CAMPAIGN_DENSE_DATA)/train.jsonl || { echo "no $(CAMPAIGN_DENSE_DATA): run make campaign-data-dense"; exit 2; }
 	$(PY) -m training.train --data $(CAMPAIGN_DENSE_DATA) --out $(CONTINUE_TO) $(CAMPAIGN2_FLAGS) \
 		--init-from $(CONTINUE_FROM)/last.pt --time-budget-minutes $(CONTINUE_MINUTES) --seed 0 $(CONTINUE_EXTRA)
+# link_data(out, generate flags): a link's train / val records (no test / novel split: those stay
+# campaign-data-dense's) and their memmap cache
+define link_data
+	$(PY) -m training.synthetic.generate --out $(1) $(2) --test 0 --novel 0 --workers 2 --quiet
+	$(PY) -m training.cache_memmap --data $(1) --splits train val
+endef
+# link_train(data, its make target, from run, to run, minutes, extra flags): one campaign-continue link on it
+# ("+": a recursive make, also under make -n, as a literal $(MAKE) line would be)
+define link_train
+	@test -f $(1)/train.jsonl || { echo "no $(1): run make $(2)"; exit 2; }
+	+$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(1) CONTINUE_FROM=$(3) CONTINUE_TO=$(4) CONTINUE_MINUTES=$(5) \
+		CONTINUE_EXTRA="$(6)"
+endef
 ## make campaign-data-extra: the chain's data with the two extra procedural categories (motorbike, train:
 ## training.synthetic.categories.EXTRA_CATEGORIES) in its train and val splits, for a link that tries wider
 ## category coverage against the novel-category aim; test and novel are campaign-data-dense's objects. The
@@ -157,10 +170,7 @@ CAMPAIGN_EXTRA_RUN ?= runs/lite0_x1_224
 CAMPAIGN_EXTRA_MINUTES ?= 80
 .PHONY: campaign-extra224
 campaign-extra224:
-	@test -f $(CAMPAIGN_EXTRA_DATA)/train.jsonl || { echo "no $(CAMPAIGN_EXTRA_DATA): run make campaign-data-extra"; exit 2; }
-	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(CAMPAIGN_EXTRA_DATA) CONTINUE_FROM=$(CAMPAIGN10_RUN) \
-		CONTINUE_TO=$(CAMPAIGN_EXTRA_RUN) CONTINUE_MINUTES=$(CAMPAIGN_EXTRA_MINUTES) \
-		CONTINUE_EXTRA="$(CAMPAIGN224_FLAGS) --augment-seed 11"
+	$(call link_train,$(CAMPAIGN_EXTRA_DATA),campaign-data-extra,$(CAMPAIGN10_RUN),$(CAMPAIGN_EXTRA_RUN),$(CAMPAIGN_EXTRA_MINUTES),$(CAMPAIGN224_FLAGS) --augment-seed 11)
 ## make campaign-data-real / campaign-real224: a link that tries a larger share of real-mesh views against the
 ## real-mesh aim: the extra-categories data with 100 views per training mesh instead of 40 (8200 real views of
 ## 28200 instead of 3280 of 23280; no test / novel split: those stay campaign-data-dense's), and the shipped
@@ -172,18 +182,6 @@ CAMPAIGN_REAL_RUN ?= runs/lite0_r1_224
 CAMPAIGN_REAL_MINUTES ?= 70
 # its train / val records' flags, shared with the GPU link (make gpu-pack)
 CAMPAIGN_REAL_GEN_FLAGS := $(CAMPAIGN_EXTRA_GEN_FLAGS) --real-views 100
-# link_data(out, generate flags): a link's train / val records (no test / novel split: those stay
-# campaign-data-dense's) and their memmap cache
-define link_data
-	$(PY) -m training.synthetic.generate --out $(1) $(2) --test 0 --novel 0 --workers 2 --quiet
-	$(PY) -m training.cache_memmap --data $(1) --splits train val
-endef
-# link_train(data, its make target, from run, to run, minutes, extra flags): one campaign-continue link on it
-define link_train
-	@test -f $(1)/train.jsonl || { echo "no $(1): run make $(2)"; exit 2; }
-	$(MAKE) campaign-continue CAMPAIGN_DENSE_DATA=$(1) CONTINUE_FROM=$(3) CONTINUE_TO=$(4) CONTINUE_MINUTES=$(5) \
-		CONTINUE_EXTRA="$(6)"
-endef
 .PHONY: campaign-data-real campaign-real224
 campaign-data-real: venv
 	$(call link_data,$(CAMPAIGN_REAL_DATA),$(CAMPAIGN_REAL_GEN_FLAGS))
